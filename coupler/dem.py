@@ -84,6 +84,7 @@ from coupler.errors import DEMError
 from coupler.geometry import Centerline
 from coupler.impacts import (
     BED_MIN_NORMAL_SPEED_M_S,
+    ImpactBatch,
     ImpactDetector,
     ImpactWriter,
     bank_normals,
@@ -95,7 +96,8 @@ from coupler.progress import Progress
 if TYPE_CHECKING:
     from coupler.config import Case
 
-__all__ = ["MESH_ORDER", "RECORDED_BANKS", "run_dem"]
+__all__ = ["MESH_ORDER", "RECORDED_BANKS", "DragCoupling", "prepare_stage", "run_dem",
+           "sample_impacts"]
 
 log = logging.getLogger(__name__)
 
@@ -194,8 +196,28 @@ def _latest_checkpoint(restart_dir: Path) -> tuple[int, Path, Path] | None:
 
 
 # -- set-up (parent) ----------------------------------------------------------------
-def _prepare(case: Case, run_dir: Path, out_dir: Path, resume: bool,
-             nprocs: int = 1) -> dict[str, Any]:
+def prepare_stage(case: Case, run_dir: Path, out_dir: Path, resume: bool,
+                  nprocs: int = 1) -> dict[str, Any]:
+    """Set up the DEM stage in ``out_dir`` (no solver runs) and return the worker's plan.
+
+    Writes ``mesh/`` (the STL copies and the lid), ``in.box`` or ``in.restart``,
+    ``in.model`` (and ``in.mpi`` for ``nprocs`` > 1) from ``templates/liggghts/``.
+
+    Args:
+        case: The validated case.
+        run_dir: The run directory (reads ``geometry/`` and ``flow/``).
+        out_dir: The stage directory.
+        resume: Continue from the newest checkpoint in ``out_dir/restart``.
+        nprocs: MPI ranks the worker will run on.
+
+    Returns:
+        The plan: time step, step counts of sampling, coupling, statistics and
+        checkpoints, contact constants, drag factor, mesh paths, feed rates.
+
+    Raises:
+        DEMError: Time step beyond the limit, missing geometry or flow, a feed
+            box that does not fit, a sampling interval beyond half the contact time.
+    """
     try:
         cs = contact.contact_parameters(case)
     except contact.TimeStepError as exc:
@@ -341,8 +363,14 @@ def _prepare(case: Case, run_dir: Path, out_dir: Path, resume: bool,
 
 
 # -- the run (child) ------------------------------------------------------------------
-class _Drag:
-    """Refreshes uf and Ksl of every grain from the flow sampler."""
+class DragCoupling:
+    """Refreshes ``uf`` and ``Ksl`` of every grain from the flow sampler (eqs 13-14).
+
+    Args:
+        case: The validated case.
+        flow_dir: The flow stage directory (``field.npz``).
+        factor: ``0.5 rho_w C_D A2 d^2``; ``Ksl = factor |u - v|``.
+    """
 
     def __init__(self, case: Case, flow_dir: str, factor: float) -> None:
         from coupler.sampler import load_sampler
@@ -366,6 +394,7 @@ class _Drag:
         return self.sampler.velocity_sn(s, n, zeta)
 
     def refresh(self, lmp: liggghts.Liggghts) -> None:
+        """Write ``uf`` and ``Ksl`` of this process's grains (time kept in ``time_s``)."""
         if lmp.nlocal() == 0:
             return
         t0 = time.perf_counter()
@@ -377,6 +406,28 @@ class _Drag:
         uf[:] = u
         ksl[:] = self.factor * np.linalg.norm(u - v, axis=1)
         self.time_s += time.perf_counter() - t0
+
+
+def sample_impacts(lmp: liggghts.Liggghts, det: ImpactDetector, t: float, *,
+                   nrows: int | None = None, comm: Any = None) -> ImpactBatch:
+    """One impact sample: this process's wall contacts and grain velocities into ``det``.
+
+    The production loop and ``coupler.dem_bench`` both call this after every
+    ``sample_steps``-step ``run``.
+
+    Args:
+        lmp: The running LIGGGHTS instance.
+        det: The detector (holds the previous sample).
+        t: Simulated time of the sample (s).
+        nrows: This rank's contact-row count under MPI (``None``: serial, from
+            the global reductions).
+        comm: The MPI communicator, or ``None``.
+
+    Returns:
+        The new impacts.
+    """
+    rows = read_wall_contacts(lmp, nrows=nrows)
+    return det.update(t, rows, lmp.atom_ids(), lmp.atom_array("v"), comm=comm)
 
 
 def _counts(lmp: liggghts.Liggghts) -> tuple[float, float]:
@@ -514,7 +565,7 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
     normals = bank_normals({i: p["stl"][i] for i in range(len(MESH_ORDER))})
     det = ImpactDetector(normals=normals, recorded=RECORDED_BANKS, radius=0.5 * d,
                          gravity=np.array([0.0, 0.0, -p["g_eff"]]), bed_mesh=0)
-    drag = _Drag(case, p["flow_dir"], p["drag_factor"])
+    drag = DragCoupling(case, p["flow_dir"], p["drag_factor"])
     base = {"inserted": 0, "removed": 0, "impacts": dict.fromkeys(RECORDED_BANKS.values(), 0),
             "steps_done": 0, "wall_s": 0.0}
     imp_name, stats_name = rank_file("impacts", ranks.rank), rank_file("stats", ranks.rank)
@@ -575,14 +626,13 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
                 nrows = counter.count(lmp, step, out / "in.mpi")
                 if step % CK == 0 or step == total:
                     counter.check(lmp, ranks, nrows, step)
-            rows = read_wall_contacts(lmp, nrows=nrows)
-            ids = lmp.atom_ids()
-            v = lmp.atom_array("v")
-            writer.add(det.update(t, rows, ids, v, comm=ranks.comm))
+            writer.add(sample_impacts(lmp, det, t, nrows=nrows, comm=ranks.comm))
             sample_time += time.perf_counter() - ts
             if step % CK == 0:
                 drag.refresh(lmp)
             if step % SK == 0:
+                ids = lmp.atom_ids()
+                v = lmp.atom_array("v")
                 x = lmp.atom_array("x")
                 block = np.column_stack([np.full(len(ids), t), ids, x, v])
                 np.savetxt(stats_f, block, fmt=["%.12g", "%d"] + ["%.9g"] * 6, delimiter=",")
@@ -714,7 +764,7 @@ def run_dem(case: Case, run_dir: str | Path, out_dir: str | Path, *, resume: boo
     out_dir.mkdir(parents=True, exist_ok=True)
     if nprocs < 1:
         raise DEMError(f"nprocs must be >= 1, not {nprocs}")
-    plan = _prepare(case, run_dir, out_dir, resume, nprocs)
+    plan = prepare_stage(case, run_dir, out_dir, resume, nprocs)
 
     def relay(msg: dict[str, Any]) -> None:
         if progress is None:

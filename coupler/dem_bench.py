@@ -18,8 +18,10 @@ reach, so that every variant starts from the identical state:
 
 Ratios: ``drag_overhead = drag / bare`` (issue target <= 1.3),
 ``drag_force_only = drag_static / bare`` and
-``recording_cost = drag_recording / drag``.  Each variant runs in its own child
-process (:func:`coupler.liggghts.run_in_child`), one after the other.
+``recording_cost = drag_recording / drag``, from wall times and (``_cpu``) from CPU
+times.  Each variant runs in its own child process
+(:func:`coupler.liggghts.run_in_child`), one after the other, in :data:`REPEATS`
+rounds; the fastest time of each mode is kept.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from typing import Any
 
 from coupler import dem, liggghts, pipeline
 from coupler.config import load_case
-from coupler.impacts import ImpactDetector, bank_normals, read_wall_contacts
+from coupler.impacts import ImpactDetector, bank_normals
 
 __all__ = ["GRAINS", "MODES", "bench_dem"]
 
@@ -44,6 +46,7 @@ BENCH_OVERRIDES: tuple[str, ...] = ("meta.name=bench-dem", "channel.waves=1")
 GRAINS = 600
 SETTLE_STEPS = 1000
 MEASURE_STEPS = 30000
+REPEATS = 3
 MODES = ("bare", "bare_chunked", "drag_static", "drag", "drag_recording")
 
 
@@ -64,7 +67,7 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
             lmp.command("unfix cfd2")
             lmp.command("unfix cfd")
         lmp.setup()
-        drag = None if mode.startswith("bare") else dem._Drag(
+        drag = None if mode.startswith("bare") else dem.DragCoupling(
             p["case"], p["flow_dir"], p["drag_factor"])
         if drag is not None:
             drag.refresh(lmp)
@@ -89,8 +92,7 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
             for _ in range(n // k):
                 lmp.run(k)
                 step += k
-                sampled += len(det.update(step * p["dt"], read_wall_contacts(lmp),
-                                          lmp.atom_ids(), lmp.atom_array("v")))
+                sampled += len(dem.sample_impacts(lmp, det, step * p["dt"]))
                 if step % ck == 0:
                     drag.refresh(lmp)
         wall = time.perf_counter() - t0
@@ -114,7 +116,8 @@ def _base_run(workdir: Path) -> Path:
 
 
 def bench_dem(workdir: str | Path | None = None, *, grains: int = GRAINS,
-              measure_steps: int = MEASURE_STEPS) -> list[dict[str, Any]]:
+              measure_steps: int = MEASURE_STEPS, repeats: int = REPEATS
+              ) -> list[dict[str, Any]]:
     """Time the DEM modes and return one row per mode plus a row of ratios.
 
     Args:
@@ -122,6 +125,7 @@ def bench_dem(workdir: str | Path | None = None, *, grains: int = GRAINS,
             directory under the system temporary directory).
         grains: Grains packed into the entry reach.
         measure_steps: Timed steps per mode (after 1000 settling steps).
+        repeats: Rounds over all modes; each mode's fastest wall and CPU time is kept.
 
     Returns:
         Rows ``mode, grains, steps, wall_s, cpu_s, particle_steps_per_s, us_per_grain_step``
@@ -133,7 +137,7 @@ def bench_dem(workdir: str | Path | None = None, *, grains: int = GRAINS,
     case = load_case(run / "case.toml")
     out = root / "dem-bench"
     out.mkdir(parents=True, exist_ok=True)
-    plan = dem._prepare(case, run, out, resume=False)
+    plan = dem.prepare_stage(case, run, out, resume=False)
     ch, d = case.channel, case.grain.diameter_m
     gap = 1.05 * 0.5 * d
     # A short box: over the entry reach the bed drops slope * x, which eats into the
@@ -152,20 +156,37 @@ def bench_dem(workdir: str | Path | None = None, *, grains: int = GRAINS,
         "settle_steps": SETTLE_STEPS,
         "measure_steps": plan["coupling_steps"] * max(1, measure_steps // plan["coupling_steps"]),
     }
+    # Rounds of every mode, the fastest of each kept: on a machine shared with other
+    # jobs, interference only ever adds time.
+    best: dict[str, dict[str, Any]] = {}
+    loads: dict[str, list[float]] = {m: [] for m in MODES}
+    for _ in range(max(1, repeats)):
+        for mode in MODES:
+            loads[mode].append(os.getloadavg()[0])
+            res = liggghts.run_in_child(_worker, {**payload, "mode": mode}, out)
+            prev = best.get(mode)
+            if prev is None:
+                best[mode] = res
+            else:
+                prev["wall_s"] = min(prev["wall_s"], res["wall_s"])
+                prev["cpu_s"] = min(prev["cpu_s"], res["cpu_s"])
+                prev["drag_refresh_s"] = min(prev["drag_refresh_s"], res["drag_refresh_s"])
     rows: list[dict[str, Any]] = []
     by_mode: dict[str, float] = {}
+    cpu_mode: dict[str, float] = {}
     for mode in MODES:
-        load = os.getloadavg()[0]
-        res = liggghts.run_in_child(_worker, {**payload, "mode": mode}, out)
+        res = best[mode]
         gs = res["grains"] * res["steps"]
         by_mode[mode] = res["wall_s"] / res["steps"]
+        cpu_mode[mode] = res["cpu_s"] / res["steps"]
         rows.append({"mode": mode, "grains": res["grains"], "steps": res["steps"],
                      "K": k, "coupling": plan["coupling_steps"],
                      "wall_s": res["wall_s"], "cpu_s": res["cpu_s"],
                      "particle_steps_per_s": gs / res["wall_s"],
                      "us_per_grain_step": 1e6 * res["wall_s"] / gs,
                      "drag_refresh_s": res["drag_refresh_s"],
-                     "impacts": res["impacts"], "load_1min": load})
+                     "impacts": res["impacts"], "repeats": max(1, repeats),
+                     "load_1min_max": max(loads[mode])})
     rows.append({
         "mode": "ratios",
         "drag_overhead": by_mode["drag"] / by_mode["bare"],
@@ -173,6 +194,9 @@ def bench_dem(workdir: str | Path | None = None, *, grains: int = GRAINS,
         "drag_force_only": by_mode["drag_static"] / by_mode["bare"],
         "recording_cost": by_mode["drag_recording"] / by_mode["drag"],
         "production_over_bare": by_mode["drag_recording"] / by_mode["bare"],
+        # CPU-time ratios: what the ratios are worth on a machine shared with other jobs.
+        "drag_overhead_cpu": cpu_mode["drag"] / cpu_mode["bare"],
+        "recording_cost_cpu": cpu_mode["drag_recording"] / cpu_mode["drag"],
         "cpu_children_s": _children_cpu(),
     })
     return rows

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import io
 import logging
+import math
 import struct
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -267,49 +268,59 @@ class ImpactDetector:
     def _build(self, t: float, rows: NDArray[np.float64], rid: NDArray[np.int64],
                mesh: NDArray[np.int64], look_ids: NDArray[np.int64],
                look_v: NDArray[np.float64]) -> ImpactBatch:
-        # A sample brings few new contacts: a loop beats tens of tiny numpy calls.
-        out_ids, out_mesh, out_tri, out_p, out_v, out_n = [], [], [], [], [], []
+        # A sample brings a few new contacts: one vectorised id lookup, then plain
+        # Python floats per contact (cheaper than tiny numpy calls).
+        keep = [i for i, m in enumerate(mesh.tolist()) if m in self.recorded]
+        if not keep:
+            return _empty_batch(t)
+        prev_at: list[int] = [-1] * len(keep)
+        if len(look_ids):
+            order = np.argsort(look_ids, kind="stable")
+            sorted_ids = look_ids[order]
+            want = rid[keep]
+            pos = np.minimum(np.searchsorted(sorted_ids, want), len(sorted_ids) - 1)
+            prev_at = np.where(sorted_ids[pos] == want, order[pos], -1).tolist()
+        look_v = look_v.reshape(-1, 3)
         gap = t - self.prev_t
-        use_g = bool(np.any(self.gravity))
-        for i in range(len(rows)):
+        g = self.gravity.tolist()
+        use_g = any(g)
+        r = self.radius
+        out_ids, out_mesh, out_tri, out_p, out_v, out_n = [], [], [], [], [], []
+        for i, j in zip(keep, prev_at, strict=True):
             m = int(mesh[i])
-            if m not in self.recorded:
-                continue
-            row = rows[i]
+            row = rows[i].tolist()
             tri = int(row[_C_TRI])
             nm = self.normals[m]
             if not 0 <= tri < len(nm):
                 raise DEMError(f"contact on triangle {tri} beyond mesh {m} ({len(nm)} triangles)")
-            normal = nm[tri]
-            pid = int(rid[i])
-            # Pre-contact velocity: the previous sample's; a grain inserted since then
-            # (no previous sample) falls back to its current velocity.
-            hits = np.flatnonzero(look_ids == pid) if len(look_ids) else ()
-            if len(hits):
-                vin = look_v[hits[0]].copy()
+            nx, ny, nz = nm[tri].tolist()
+            if j >= 0:
+                vx, vy, vz = look_v[j].tolist()
                 if use_g:
-                    vn = max(-float(vin @ normal), 1e-12)
-                    delta = max(self.radius - float(np.linalg.norm(row[_C_CENTRE]
-                                                                   - row[_C_POINT])), 0.0)
+                    vn = max(-(vx * nx + vy * ny + vz * nz), 1e-12)
+                    dx, dy, dz = row[3] - row[0], row[4] - row[1], row[5] - row[2]
+                    delta = max(r - math.sqrt(dx * dx + dy * dy + dz * dz), 0.0)
                     tau = min(max(gap - delta / vn, 0.0), gap)
-                    vin += tau * self.gravity
+                    vx, vy, vz = vx + tau * g[0], vy + tau * g[1], vz + tau * g[2]
             else:
-                vin = row[_C_VEL].copy()
-            if m == self.bed_mesh and -float(vin @ normal) < self.bed_min_normal_speed:
+                vx, vy, vz = row[9], row[10], row[11]
+            if m == self.bed_mesh and -(vx * nx + vy * ny + vz * nz) < self.bed_min_normal_speed:
                 self.filtered += 1
                 continue
-            out_ids.append(pid)
+            out_ids.append(int(rid[i]))
             out_mesh.append(m)
             out_tri.append(tri)
-            out_p.append(row[_C_POINT])
-            out_v.append(vin)
-            out_n.append(normal)
+            out_p.append(row[0:3])
+            out_v.append((vx, vy, vz))
+            out_n.append((nx, ny, nz))
         if not out_ids:
             return _empty_batch(t)
         return ImpactBatch(t=t, ids=np.array(out_ids, dtype=np.int64),
                            mesh=np.array(out_mesh, dtype=np.int64),
-                           tri=np.array(out_tri, dtype=np.int64), point=np.array(out_p),
-                           velocity=np.array(out_v), normal=np.array(out_n))
+                           tri=np.array(out_tri, dtype=np.int64),
+                           point=np.array(out_p, dtype=float).reshape(-1, 3),
+                           velocity=np.array(out_v, dtype=float).reshape(-1, 3),
+                           normal=np.array(out_n, dtype=float).reshape(-1, 3))
 
     # -- checkpoints ---------------------------------------------------------------------
     def state(self) -> dict[str, NDArray[Any]]:

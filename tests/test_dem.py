@@ -93,7 +93,7 @@ def test_large_time_step_is_refused_with_the_bound(tmp_path: Path) -> None:
 def test_prepare_places_the_lid_and_the_feed_box(tmp_path: Path, mode: str) -> None:
     case = small_case(f"dem.mode={mode}", "dem.duration_s=0.01")
     run = make_run(case, tmp_path / "run")
-    plan = dem._prepare(case, run, tmp_path / "out", resume=False)
+    plan = dem.prepare_stage(case, run, tmp_path / "out", resume=False)
     expected = 0.005 if mode == "paper" else case.channel.bank_height_m
     assert plan["lid_height_m"] == expected
     lid = read_stl(tmp_path / "out" / "mesh" / "lid.stl")
