@@ -72,12 +72,16 @@ def bench_post() -> list[dict[str, Any]]:
     return [res if isinstance(res, dict) else {"component": "post", "result": res}]
 
 
-def bench_flow() -> list[dict[str, Any]]:
+def bench_flow(workdir: Path | None = None) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     for module in ("coupler.flow_checks", "coupler.rans3d_checks"):
         fn = _optional(module, "bench_flow")
-        if fn is not None:
-            rows.extend(fn())
+        if fn is None:
+            continue
+        try:
+            rows.extend(fn(None if workdir is None else workdir / module.rsplit(".", 1)[1]))
+        except Exception as exc:  # one model failing must not hide the other's rows
+            rows.append({"component": module, "error": f"{type(exc).__name__}: {exc}"})
     return rows or [{"component": "flow", "note": "not available"}]
 
 
@@ -176,7 +180,7 @@ SECTIONS: dict[str, Callable[..., list[dict[str, Any]]]] = {
 }
 
 
-_WITH_WORKDIR = ("dem", "study", "scaling")
+_WITH_WORKDIR = ("flow", "dem", "study", "scaling")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
