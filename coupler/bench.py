@@ -123,11 +123,7 @@ SCALING_CASES: tuple[tuple[str, Path, tuple[str, ...]], ...] = (
 
 
 def bench_scaling(workdir: Path | None = None) -> list[dict[str, Any]]:
-    """Strong scaling of the flow stage, np = 1 against np = 2, and the field difference.
-
-    The DEM stage runs serially (``coupler.dem`` ignores ``nprocs``), so only the
-    flow is measured.
-    """
+    """Strong scaling, np = 1 against np = 2, of the flow (with its field error) and the DEM."""
     import os
     import resource
 
@@ -165,7 +161,34 @@ def bench_scaling(workdir: Path | None = None) -> list[dict[str, Any]]:
         u2 = u2[j]
         rows[-1]["ratio_np1_over_np2"] = walls[1] / walls[2]
         rows[-1]["max_dU_over_Umax"] = float(np.abs(u1 - u2).max() / np.abs(u1).max())
-    rows.append({"flow": "dem", "note": "coupler.dem runs serially: no DEM scaling yet"})
+    rows.extend(_dem_scaling(root))
+    return rows
+
+
+def _dem_scaling(root: Path) -> list[dict[str, Any]]:
+    """The DEM stage of the smoke flume (one wave, dense feed) on 1 and 2 MPI ranks."""
+    import os
+
+    from coupler import liggghts, pipeline
+    from coupler.dem import run_dem
+
+    if not liggghts.mpi_available():
+        return [{"flow": "dem", "note": "no mpirun/mpi4py: DEM scaling not measured"}]
+    run = root / "scaling-dem"
+    case = pipeline.create_run(ROOT / "cases" / "smoke.toml", run, overrides=(
+        "channel.waves=1", "dem.duration_s=0.2", "dem.feed_rate_m2_s=4e-6"))
+    pipeline.run(run, stages=("geometry", "flow"))
+    rows: list[dict[str, Any]] = []
+    walls = {}
+    for nprocs in (1, 2):
+        load = os.getloadavg()[0]
+        t0 = time.perf_counter()
+        summary = run_dem(case, run, run / f"dem-np{nprocs}", nprocs=nprocs)
+        walls[nprocs] = time.perf_counter() - t0
+        rows.append({"flow": "dem (smoke, 1 wave, 0.2 s)", "np": nprocs,
+                     "grains": summary["present_count"], "wall_s": walls[nprocs],
+                     "iterations": summary["steps"], "load_1min": load})
+    rows[-1]["ratio_np1_over_np2"] = walls[1] / walls[2]
     return rows
 
 

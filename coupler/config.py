@@ -186,6 +186,8 @@ class Dem:
     stats_interval_s: float = _pos(0.05, hi=100.0)
     checkpoint_interval_s: float = _pos(1.0, hi=1.0e5)
     lid_height_m: float | None = _pos(None, doc="paper mode; default: hop height H_s of eq 29")
+    bed_mesh: str = _choice("coarse", ("coarse", "geometry"),
+                            doc="DEM bed: one quad across per station, or geometry/bed.stl")
     seed: int = _num(4242, 1, 2**31 - 1)
 
 

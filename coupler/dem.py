@@ -84,6 +84,7 @@ from coupler.errors import DEMError
 from coupler.geometry import Centerline
 from coupler.impacts import (
     BED_MIN_NORMAL_SPEED_M_S,
+    BedRefiner,
     ImpactBatch,
     ImpactDetector,
     ImpactWriter,
@@ -96,8 +97,8 @@ from coupler.progress import Progress
 if TYPE_CHECKING:
     from coupler.config import Case
 
-__all__ = ["MESH_ORDER", "RECORDED_BANKS", "DragCoupling", "prepare_stage", "run_dem",
-           "sample_impacts"]
+__all__ = ["MESH_ORDER", "RECORDED_BANKS", "DragCoupling", "coarse_bed", "prepare_stage",
+           "run_dem", "sample_impacts"]
 
 log = logging.getLogger(__name__)
 
@@ -105,6 +106,7 @@ TEMPLATES = Path(__file__).resolve().parent.parent / "templates" / "liggghts"
 MESH_ORDER = ("bed", "leftBank", "rightBank", "lid", "inlet")
 """Meshes of the wall fix, in the order of compute wall/gran/local's mesh index."""
 RECORDED_BANKS = {0: "bed", 1: "left", 2: "right"}
+BED_MESH = 0
 STATS_COLUMNS = "t,id,x,y,z,vx,vy,vz"
 _FEED_LENGTH_M = 0.02
 _PROGRESS_EVERY_S = 2.0
@@ -147,6 +149,19 @@ def _lid_triangles(bed: NDArray[np.float64], cells_across: int,
     tris = np.stack([t0, t1], axis=1).reshape(-1, 3, 3).copy()
     tris[:, :, 2] += height
     return tris
+
+
+def coarse_bed(bed: NDArray[np.float64], cells_across: int) -> NDArray[np.float64]:
+    """The bed with one quad across per station interval, facing up (``dem.bed_mesh``).
+
+    The geometry's bed is straight across at every station, so the coarse quad
+    has the same edges; inside a quad the two triangulations differ by the
+    quad's twist (the stations turn by ``kappa ds`` and drop by ``slope ds``):
+    at most 3.5e-6 m (0.5 % of a 0.74 mm grain) on the default flume.  LIGGGHTS
+    checks every grain against every triangle near it every step, so the bed
+    with 10 quads across made the default run's DEM twice as slow.
+    """
+    return _lid_triangles(bed, cells_across, 0.0)[:, [0, 2, 1]].copy()
 
 
 def _write_stl(path: Path, name: str, tris: NDArray[np.float64]) -> None:
@@ -233,8 +248,12 @@ def prepare_stage(case: Case, run_dir: Path, out_dir: Path, resume: bool,
         src = geo / f"{name}.stl"
         if not src.exists():
             raise DEMError(f"missing geometry {src}; run the geometry stage first")
-        shutil.copyfile(src, mesh_dir / f"{name}.stl")
         tris[name] = read_stl(src)
+        if name == "bed" and case.dem.bed_mesh == "coarse":
+            _write_stl(mesh_dir / "bed.stl", "bed",
+                       coarse_bed(tris["bed"], case.mesh.cells_across))
+        else:
+            shutil.copyfile(src, mesh_dir / f"{name}.stl")
     hyd = hydraulics.uniform_flow(case)
     ch, gr, dem = case.channel, case.grain, case.dem
     if dem.mode == "paper":
@@ -353,6 +372,9 @@ def prepare_stage(case: Case, run_dir: Path, out_dir: Path, resume: bool,
         * case.flow.shape_factor_a2 * d * d,
         "g_eff": values["g_eff"],
         "stl": {i: str(mesh_dir / f"{name}.stl") for i, name in enumerate(MESH_ORDER)},
+        # Records index the geometry's bed (BedRefiner) when the DEM runs on the coarse one.
+        "fine_bed": (str(geo / "bed.stl") if case.dem.bed_mesh == "coarse" else None),
+        "cells_across": case.mesh.cells_across,
         "contact": cs.as_dict(),
         "lid_height_m": lid_h,
         "massrate_kg_s": massrate,
@@ -409,7 +431,8 @@ class DragCoupling:
 
 
 def sample_impacts(lmp: liggghts.Liggghts, det: ImpactDetector, t: float, *,
-                   nrows: int | None = None, comm: Any = None) -> ImpactBatch:
+                   nrows: int | None = None, comm: Any = None,
+                   refiner: BedRefiner | None = None) -> ImpactBatch:
     """One impact sample: this process's wall contacts and grain velocities into ``det``.
 
     The production loop and ``coupler.dem_bench`` both call this after every
@@ -422,12 +445,18 @@ def sample_impacts(lmp: liggghts.Liggghts, det: ImpactDetector, t: float, *,
         nrows: This rank's contact-row count under MPI (``None``: serial, from
             the global reductions).
         comm: The MPI communicator, or ``None``.
+        refiner: Maps bed impacts on the coarse DEM bed to the geometry's triangles.
 
     Returns:
         The new impacts.
     """
     rows = read_wall_contacts(lmp, nrows=nrows)
-    return det.update(t, rows, lmp.atom_ids(), lmp.atom_array("v"), comm=comm)
+    batch = det.update(t, rows, lmp.atom_ids(), lmp.atom_array("v"), comm=comm)
+    if refiner is not None and len(batch):
+        bed = batch.mesh == BED_MESH
+        if np.any(bed):
+            batch.tri[bed] = refiner.fine_index(batch.tri[bed], batch.point[bed])
+    return batch
 
 
 def _counts(lmp: liggghts.Liggghts) -> tuple[float, float]:
@@ -564,8 +593,10 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
     d = case.grain.diameter_m
     normals = bank_normals({i: p["stl"][i] for i in range(len(MESH_ORDER))})
     det = ImpactDetector(normals=normals, recorded=RECORDED_BANKS, radius=0.5 * d,
-                         gravity=np.array([0.0, 0.0, -p["g_eff"]]), bed_mesh=0)
+                         gravity=np.array([0.0, 0.0, -p["g_eff"]]), bed_mesh=BED_MESH)
     drag = DragCoupling(case, p["flow_dir"], p["drag_factor"])
+    refiner = (None if p.get("fine_bed") is None
+               else BedRefiner(read_stl(p["fine_bed"]), p["cells_across"]))
     base = {"inserted": 0, "removed": 0, "impacts": dict.fromkeys(RECORDED_BANKS.values(), 0),
             "steps_done": 0, "wall_s": 0.0}
     imp_name, stats_name = rank_file("impacts", ranks.rank), rank_file("stats", ranks.rank)
@@ -626,7 +657,8 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
                 nrows = counter.count(lmp, step, out / "in.mpi")
                 if step % CK == 0 or step == total:
                     counter.check(lmp, ranks, nrows, step)
-            writer.add(sample_impacts(lmp, det, t, nrows=nrows, comm=ranks.comm))
+            writer.add(sample_impacts(lmp, det, t, nrows=nrows, comm=ranks.comm,
+                                      refiner=refiner))
             sample_time += time.perf_counter() - ts
             if step % CK == 0:
                 drag.refresh(lmp)

@@ -1,9 +1,18 @@
 """DEM speed benchmark: particle-steps per second and the cost of coupling and recording.
 
 The same grains in the same walls are run with the production LIGGGHTS input
-(``templates/liggghts/flume_*.in`` as :mod:`coupler.dem` fills them), the feed
-replaced by one packed insertion of :data:`GRAINS` grains in the straight entry
-reach, so that every variant starts from the identical state:
+(``templates/liggghts/flume_*.in`` as :func:`coupler.dem.prepare_stage` fills them),
+the feed switched off, so that every variant of a scene starts from the identical
+state.  Two scenes:
+
+* ``flowing``: the grains of a production run of the bench flume (the smoke case,
+  one wave, fed for :data:`FEED_RUN_S` s at :data:`FEED_RATE`), re-created at their
+  positions and velocities: a sparse layer travelling along the bed, every grain
+  touching it, as in the default run;
+* ``packed``: :data:`GRAINS` grains packed into the straight entry reach: a dense
+  pile where most grains touch only other grains.
+
+Modes:
 
 * ``bare``: the drag fixes (``couple/cfd``, ``couple/cfd/force/implicit``) removed,
   one ``run`` call;
@@ -12,11 +21,11 @@ reach, so that every variant starts from the identical state:
   (what LIGGGHTS' implicit drag force itself costs);
 * ``drag``: the mapped drag, ``uf`` and ``Ksl`` refreshed from the flow sampler
   every coupling interval (what the drag costs the DEM);
-* ``drag_recording``: the production loop, ``run`` calls of the impact-sampling
-  interval ``K`` with the wall-contact compute read and the impact detector
-  updated after each, drag refreshed every coupling interval.
+* ``drag_recording``: the production loop: ``run`` calls of the impact-sampling
+  interval ``K``, :func:`coupler.dem.sample_impacts` after each, the drag refreshed
+  every coupling interval.
 
-Ratios: ``drag_overhead = drag / bare`` (issue target <= 1.3),
+Ratios per scene: ``drag_overhead = drag / bare`` (issue target <= 1.3),
 ``drag_force_only = drag_static / bare`` and
 ``recording_cost = drag_recording / drag``, from wall times and (``_cpu``) from CPU
 times.  Each variant runs in its own child process
@@ -35,34 +44,50 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from coupler import dem, liggghts, pipeline
 from coupler.config import load_case
-from coupler.impacts import ImpactDetector, bank_normals
+from coupler.impacts import BedRefiner, ImpactDetector, bank_normals, read_stl
 
-__all__ = ["GRAINS", "MODES", "bench_dem"]
+__all__ = ["GRAINS", "MODES", "SCENES", "bench_dem"]
 
 BENCH_CASE = Path(__file__).resolve().parent.parent / "cases" / "smoke.toml"
 BENCH_OVERRIDES: tuple[str, ...] = ("meta.name=bench-dem", "channel.waves=1")
+FEED_RUN_S = 0.6
+FEED_RATE = 4e-6
 GRAINS = 600
 SETTLE_STEPS = 1000
 MEASURE_STEPS = 30000
 REPEATS = 3
 MODES = ("bare", "bare_chunked", "drag_static", "drag", "drag_recording")
+SCENES = ("flowing", "packed")
+
+
+def _place_grains(lmp: liggghts.Liggghts, p: dict[str, Any]) -> None:
+    if p["atoms"] is not None:
+        d, rho = p["diameter"], p["density"]
+        for i, (x, y, z, vx, vy, vz) in enumerate(p["atoms"], start=1):
+            lmp.command(f"create_atoms 1 single {x!r} {y!r} {z!r} units box")
+            lmp.command(f"set atom {i} diameter {d!r} density {rho!r} "
+                        f"vx {vx!r} vy {vy!r} vz {vz!r}")
+        return
+    x0, x1, y0, y1, z0, z1 = p["pack_box"]
+    lmp.command(f"region bench block {x0!r} {x1!r} {y0!r} {y1!r} {z0!r} {z1!r} units box")
+    lmp.command(f"fix pack all insert/pack seed {p['seed']} distributiontemplate pdd "
+                f"insert_every once overlapcheck yes all_in yes "
+                f"particles_in_region {p['grains']} region bench ntry_mc 10000")
 
 
 def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict[str, Any]:
-    """Child side: set up the production model, pack the grains, time one mode."""
+    """Child side: set up the production model, place the grains, time one mode."""
     out = Path(p["out_dir"])
     mode = p["mode"]
     with liggghts.Liggghts(out) as lmp:
         lmp.file(out / p["first_input"])
         lmp.file(out / "in.model")
         lmp.command("unfix ins")
-        x0, x1, y0, y1, z0, z1 = p["pack_box"]
-        lmp.command(f"region bench block {x0!r} {x1!r} {y0!r} {y1!r} {z0!r} {z1!r} units box")
-        lmp.command(f"fix pack all insert/pack seed {p['seed']} distributiontemplate pdd "
-                    f"insert_every once overlapcheck yes all_in yes "
-                    f"particles_in_region {p['grains']} region bench ntry_mc 10000")
+        _place_grains(lmp, p)
         if mode.startswith("bare"):
             lmp.command("unfix cfd2")
             lmp.command("unfix cfd")
@@ -75,7 +100,10 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
         natoms0 = lmp.natoms()
         n, k, ck = p["measure_steps"], p["sample_steps"], p["coupling_steps"]
         det = ImpactDetector(normals=bank_normals(p["stl"]), recorded=dem.RECORDED_BANKS,
-                             radius=p["radius"], bed_mesh=0)
+                             radius=p["radius"], gravity=np.array([0.0, 0.0, -p["g_eff"]]),
+                             bed_mesh=dem.BED_MESH)
+        refiner = (None if p["fine_bed"] is None
+                   else BedRefiner(read_stl(p["fine_bed"]), p["cells_across"]))
         sampled = 0
         cpu0 = time.process_time()
         t0 = time.perf_counter()
@@ -92,7 +120,7 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
             for _ in range(n // k):
                 lmp.run(k)
                 step += k
-                sampled += len(dem.sample_impacts(lmp, det, step * p["dt"]))
+                sampled += len(dem.sample_impacts(lmp, det, step * p["dt"], refiner=refiner))
                 if step % ck == 0:
                     drag.refresh(lmp)
         wall = time.perf_counter() - t0
@@ -109,27 +137,38 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
 
 
 def _base_run(workdir: Path) -> Path:
+    """The bench flume with its flow, and a short production DEM run for the flowing scene."""
     run = workdir / "dem-bench-run"
-    pipeline.create_run(BENCH_CASE, run, overrides=BENCH_OVERRIDES)
-    pipeline.run(run, stages=("geometry", "flow"))
+    pipeline.create_run(BENCH_CASE, run, overrides=(
+        *BENCH_OVERRIDES, f"dem.duration_s={FEED_RUN_S}", f"dem.feed_rate_m2_s={FEED_RATE}",
+        "dem.stats_interval_s=0.05", f"dem.checkpoint_interval_s={FEED_RUN_S}"))
+    pipeline.run(run, stages=("geometry", "flow", "dem"))
     return run
 
 
+def _last_snapshot(stats_csv: Path) -> list[list[float]]:
+    data = np.loadtxt(stats_csv, delimiter=",", skiprows=1, ndmin=2)
+    last = data[data[:, 0] == data[:, 0].max()]
+    return last[:, 2:8].tolist()
+
+
 def bench_dem(workdir: str | Path | None = None, *, grains: int = GRAINS,
-              measure_steps: int = MEASURE_STEPS, repeats: int = REPEATS
-              ) -> list[dict[str, Any]]:
-    """Time the DEM modes and return one row per mode plus a row of ratios.
+              measure_steps: int = MEASURE_STEPS, repeats: int = REPEATS,
+              scenes: tuple[str, ...] = SCENES) -> list[dict[str, Any]]:
+    """Time the DEM modes in each scene; one row per scene and mode, one ratio row per scene.
 
     Args:
-        workdir: Where the geometry/flow run and the DEM set-up are kept (default a
-            directory under the system temporary directory).
-        grains: Grains packed into the entry reach.
+        workdir: Where the bench run and the DEM set-up are kept (default a directory
+            under the system temporary directory; a second call reuses the run).
+        grains: Grains of the packed scene.
         measure_steps: Timed steps per mode (after 1000 settling steps).
         repeats: Rounds over all modes; each mode's fastest wall and CPU time is kept.
+        scenes: Which of :data:`SCENES` to run.
 
     Returns:
-        Rows ``mode, grains, steps, wall_s, cpu_s, particle_steps_per_s, us_per_grain_step``
-        and a final ``ratios`` row with ``drag_overhead`` and ``recording_cost``.
+        Rows ``scene, mode, grains, steps, wall_s, cpu_s, particle_steps_per_s,
+        us_per_grain_step`` and per scene a ``ratios`` row with ``drag_overhead``,
+        ``recording_cost`` and their CPU-time versions.
     """
     root = Path(workdir) if workdir is not None else (
         Path(tempfile.gettempdir()) / "coupler-bench")
@@ -147,20 +186,32 @@ def bench_dem(workdir: str | Path | None = None, *, grains: int = GRAINS,
     z0 = -ch.slope * x0 + gap
     z1 = -ch.slope * x1 + depth_top - gap
     k = plan["sample_steps"]
-    payload = {
+    base = {
         **{key: plan[key] for key in ("case", "out_dir", "flow_dir", "first_input",
                                       "drag_factor", "sample_steps", "coupling_steps",
-                                      "stl", "dt")},
+                                      "stl", "dt", "g_eff", "fine_bed", "cells_across")},
         "radius": 0.5 * d, "grains": grains, "seed": 10007,
+        "diameter": d, "density": case.grain.density_kg_m3,
         "pack_box": (x0, x1, -0.5 * ch.width_m + gap, 0.5 * ch.width_m - gap, z0, z1),
         "settle_steps": SETTLE_STEPS,
         "measure_steps": plan["coupling_steps"] * max(1, measure_steps // plan["coupling_steps"]),
     }
+    flowing = _last_snapshot(run / "dem" / "stats.csv")
+    rows: list[dict[str, Any]] = []
+    for scene in scenes:
+        payload = {**base, "atoms": flowing if scene == "flowing" else None}
+        rows.extend(_time_modes(payload, out, scene, max(1, repeats), k, plan["coupling_steps"]))
+    rows.append({"scene": "all", "mode": "cpu", "cpu_children_s": _children_cpu()})
+    return rows
+
+
+def _time_modes(payload: dict[str, Any], out: Path, scene: str, repeats: int, k: int,
+                coupling: int) -> list[dict[str, Any]]:
     # Rounds of every mode, the fastest of each kept: on a machine shared with other
     # jobs, interference only ever adds time.
     best: dict[str, dict[str, Any]] = {}
     loads: dict[str, list[float]] = {m: [] for m in MODES}
-    for _ in range(max(1, repeats)):
+    for _ in range(repeats):
         for mode in MODES:
             loads[mode].append(os.getloadavg()[0])
             res = liggghts.run_in_child(_worker, {**payload, "mode": mode}, out)
@@ -168,36 +219,34 @@ def bench_dem(workdir: str | Path | None = None, *, grains: int = GRAINS,
             if prev is None:
                 best[mode] = res
             else:
-                prev["wall_s"] = min(prev["wall_s"], res["wall_s"])
-                prev["cpu_s"] = min(prev["cpu_s"], res["cpu_s"])
-                prev["drag_refresh_s"] = min(prev["drag_refresh_s"], res["drag_refresh_s"])
+                for key in ("wall_s", "cpu_s", "drag_refresh_s"):
+                    prev[key] = min(prev[key], res[key])
     rows: list[dict[str, Any]] = []
-    by_mode: dict[str, float] = {}
-    cpu_mode: dict[str, float] = {}
+    wall: dict[str, float] = {}
+    cpu: dict[str, float] = {}
     for mode in MODES:
         res = best[mode]
         gs = res["grains"] * res["steps"]
-        by_mode[mode] = res["wall_s"] / res["steps"]
-        cpu_mode[mode] = res["cpu_s"] / res["steps"]
-        rows.append({"mode": mode, "grains": res["grains"], "steps": res["steps"],
-                     "K": k, "coupling": plan["coupling_steps"],
+        wall[mode] = res["wall_s"] / res["steps"]
+        cpu[mode] = res["cpu_s"] / res["steps"]
+        rows.append({"scene": scene, "mode": mode, "grains": res["grains"],
+                     "steps": res["steps"], "K": k, "coupling": coupling,
                      "wall_s": res["wall_s"], "cpu_s": res["cpu_s"],
                      "particle_steps_per_s": gs / res["wall_s"],
                      "us_per_grain_step": 1e6 * res["wall_s"] / gs,
                      "drag_refresh_s": res["drag_refresh_s"],
-                     "impacts": res["impacts"], "repeats": max(1, repeats),
+                     "impacts": res["impacts"], "repeats": repeats,
                      "load_1min_max": max(loads[mode])})
     rows.append({
-        "mode": "ratios",
-        "drag_overhead": by_mode["drag"] / by_mode["bare"],
-        "drag_overhead_same_chunks": by_mode["drag"] / by_mode["bare_chunked"],
-        "drag_force_only": by_mode["drag_static"] / by_mode["bare"],
-        "recording_cost": by_mode["drag_recording"] / by_mode["drag"],
-        "production_over_bare": by_mode["drag_recording"] / by_mode["bare"],
+        "scene": scene, "mode": "ratios",
+        "drag_overhead": wall["drag"] / wall["bare"],
+        "drag_overhead_same_chunks": wall["drag"] / wall["bare_chunked"],
+        "drag_force_only": wall["drag_static"] / wall["bare"],
+        "recording_cost": wall["drag_recording"] / wall["drag"],
+        "production_over_bare": wall["drag_recording"] / wall["bare"],
         # CPU-time ratios: what the ratios are worth on a machine shared with other jobs.
-        "drag_overhead_cpu": cpu_mode["drag"] / cpu_mode["bare"],
-        "recording_cost_cpu": cpu_mode["drag_recording"] / cpu_mode["drag"],
-        "cpu_children_s": _children_cpu(),
+        "drag_overhead_cpu": cpu["drag"] / cpu["bare"],
+        "recording_cost_cpu": cpu["drag_recording"] / cpu["drag"],
     })
     return rows
 

@@ -54,6 +54,7 @@ __all__ = [
     "BED_MIN_NORMAL_SPEED_M_S",
     "CONTACT_COLUMNS",
     "IMPACT_COLUMNS",
+    "BedRefiner",
     "ImpactBatch",
     "ImpactDetector",
     "ImpactWriter",
@@ -361,6 +362,58 @@ def _isin_sorted(keys: NDArray[np.int64], sorted_keys: NDArray[np.int64]) -> NDA
         return np.zeros(len(keys), dtype=bool)
     pos = np.minimum(np.searchsorted(sorted_keys, keys), len(sorted_keys) - 1)
     return sorted_keys[pos] == keys
+
+
+class BedRefiner:
+    """Triangle of the geometry's bed under a contact on the DEM's coarse bed.
+
+    The DEM bed (``dem.bed_mesh = "coarse"``) has one quad across per station
+    interval, made from the corners of the geometry's ``cells_across`` quads of that
+    interval (``bed.stl`` layout of ``docs/ARCHITECTURE.md``: quad ``q`` of the
+    coarse mesh holds fine triangles ``2 cells_across q`` to
+    ``2 cells_across (q + 1) - 1``).  Records keep the geometry's triangle index,
+    so that post-processing maps erosion onto ``geometry/bed.stl`` whatever mesh
+    the DEM ran on.
+
+    Args:
+        fine: The geometry's bed triangles (T, 3, 3).
+        cells_across: Quads across the bed in the geometry mesh.
+
+    Raises:
+        DEMError: If the triangle count is not a multiple of ``2 cells_across``.
+    """
+
+    def __init__(self, fine: NDArray[np.float64], cells_across: int) -> None:
+        per = 2 * int(cells_across)
+        if per <= 0 or len(fine) % per:
+            raise DEMError(f"bed mesh of {len(fine)} triangles is not {per} per station interval")
+        a = fine[:, 0, :2]
+        e1 = fine[:, 1, :2] - a
+        e2 = fine[:, 2, :2] - a
+        self._a, self._e1, self._e2 = a, e1, e2
+        self._det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        self.per = per
+        self.quads = len(fine) // per
+
+    def fine_index(self, coarse_tri: NDArray[np.int64], points: NDArray[np.float64]
+                   ) -> NDArray[np.int64]:
+        """Fine triangles holding ``points`` (n, 3), given their coarse triangles (n,).
+
+        The point's plan position picks the candidate whose barycentric
+        coordinates are inside (or, for points on an edge within round-off, the
+        least outside).  The bed slopes by ``slope`` only, so plan coordinates
+        separate its triangles.
+        """
+        quad = np.asarray(coarse_tri, dtype=np.int64) // 2
+        if np.any((quad < 0) | (quad >= self.quads)):
+            raise DEMError("bed contact on a triangle beyond the coarse bed mesh")
+        cand = quad[:, None] * self.per + np.arange(self.per)[None, :]
+        q = np.asarray(points, dtype=float)[:, None, :2] - self._a[cand]
+        e1, e2, det = self._e1[cand], self._e2[cand], self._det[cand]
+        u = (q[..., 0] * e2[..., 1] - q[..., 1] * e2[..., 0]) / det
+        v = (e1[..., 0] * q[..., 1] - e1[..., 1] * q[..., 0]) / det
+        outside = np.maximum(np.maximum(-u, -v), np.maximum(u + v - 1.0, 0.0))
+        return cand[np.arange(len(quad)), np.argmin(outside, axis=1)]
 
 
 # -- writing and reading ---------------------------------------------------------------

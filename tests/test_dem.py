@@ -17,7 +17,7 @@ from coupler.contact import contact_parameters, grain_mass
 from coupler.errors import DEMError
 from coupler.geometry import Centerline
 from coupler.hydraulics import uniform_flow
-from coupler.impacts import read_impacts, read_stl, triangle_normals
+from coupler.impacts import BedRefiner, read_impacts, read_stl, triangle_normals
 from coupler.progress import Progress
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -69,6 +69,50 @@ def test_lid_follows_the_bed_and_faces_down(tmp_path: Path) -> None:
     np.testing.assert_allclose(np.abs(n), case.channel.width_m / 2, atol=1e-9)
     nz = triangle_normals(lid)[:, 2]
     assert np.all(nz < -0.99)
+
+
+def test_coarse_bed_covers_the_geometry_bed_and_faces_up(tmp_path: Path) -> None:
+    case = small_case()
+    cl = Centerline(case.channel)
+    meshing.write_stls(case, cl, tmp_path)
+    bed = read_stl(tmp_path / "bed.stl")
+    coarse = dem.coarse_bed(bed, case.mesh.cells_across)
+    assert len(coarse) == len(bed) // case.mesh.cells_across
+    assert np.all(triangle_normals(coarse)[:, 2] > 0.99)
+    # Same plan area, and the same height above the tilted bed at every vertex.
+    def area(t: np.ndarray) -> float:
+        e = np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+        return float(0.5 * np.abs(e[:, 2]).sum())
+    assert area(coarse) == pytest.approx(area(bed), rel=1e-6)
+    s, n = cl.to_sn(coarse.reshape(-1, 3))
+    np.testing.assert_allclose(coarse.reshape(-1, 3)[:, 2], -case.channel.slope * s, atol=1e-9)
+    np.testing.assert_allclose(np.abs(n), case.channel.width_m / 2, atol=1e-9)
+
+
+def test_bed_refiner_finds_the_geometry_triangle_under_a_point(tmp_path: Path) -> None:
+    case = small_case()
+    cl = Centerline(case.channel)
+    meshing.write_stls(case, cl, tmp_path)
+    bed = read_stl(tmp_path / "bed.stl")
+    coarse = dem.coarse_bed(bed, case.mesh.cells_across)
+    rng = np.random.default_rng(5)
+    fine_i = rng.integers(0, len(bed), 400)
+    w = rng.dirichlet([1.0, 1.0, 1.0], 400)
+    pts = np.einsum("nk,nkj->nj", w, bed[fine_i])
+    # The coarse triangle under each point, found by brute force in plan.
+    a = coarse[:, 0, :2]
+    e1, e2 = coarse[:, 1, :2] - a, coarse[:, 2, :2] - a
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    coarse_i = []
+    for p in pts:
+        q = p[:2] - a
+        u = (q[:, 0] * e2[:, 1] - q[:, 1] * e2[:, 0]) / det
+        v = (e1[:, 0] * q[:, 1] - e1[:, 1] * q[:, 0]) / det
+        coarse_i.append(int(np.argmin(np.maximum(np.maximum(-u, -v), u + v - 1.0))))
+    got = BedRefiner(bed, case.mesh.cells_across).fine_index(np.array(coarse_i), pts)
+    np.testing.assert_array_equal(got, fine_i)
+    with pytest.raises(DEMError):
+        BedRefiner(bed[:-1], case.mesh.cells_across)
 
 
 def test_seeds_are_distinct_primes_above_10000() -> None:
@@ -179,7 +223,25 @@ def test_flume_impacts_lie_on_the_walls(baseline: tuple[Case, Path, dict[str, An
         np.testing.assert_allclose(dot, -sign, atol=0.05)
     bed = imp["bank"] == "bed"
     zeta = imp["cz"][bed] + case.channel.slope * ss[bed]
-    assert np.all(np.abs(zeta) < 0.01 * r)
+    # Contact points lie on the DEM's bed mesh, whose plane triangles depart from
+    # the analytic bed z = -slope s by the quads' twist: measured here by sampling them.
+    dem_bed = read_stl(run / "dem" / "mesh" / "bed.stl")
+    rng = np.random.default_rng(0)
+    k = rng.integers(0, len(dem_bed), 20000)
+    pts = np.einsum("nk,nkj->nj", rng.dirichlet([1.0, 1.0, 1.0], 20000), dem_bed[k])
+    s_pts, _ = cl.to_sn(pts[:, :2])
+    twist = float(np.abs(pts[:, 2] + case.channel.slope * s_pts).max())
+    assert twist < 0.05 * r
+    assert np.all(np.abs(zeta) <= 1.05 * twist + 1e-9)
+    # The record's triangle is the geometry bed's triangle under the contact point.
+    fine = read_stl(run / "geometry" / "bed.stl")[imp["tri"][bed]]
+    a = fine[:, 0, :2]
+    e1, e2 = fine[:, 1, :2] - a, fine[:, 2, :2] - a
+    q = np.column_stack([imp["cx"][bed], imp["cy"][bed]]) - a
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    u = (q[:, 0] * e2[:, 1] - q[:, 1] * e2[:, 0]) / det
+    v = (e1[:, 0] * q[:, 1] - e1[:, 1] * q[:, 0]) / det
+    assert np.all((u > -1e-6) & (v > -1e-6) & (u + v < 1 + 1e-6))
     assert np.all(np.abs(n[bed]) <= w / 2)
     # Incoming velocity points at the wall for (nearly) every recorded impact.
     vn = imp["vx"] * imp["nx"] + imp["vy"] * imp["ny"] + imp["vz"] * imp["nz"]
@@ -247,15 +309,18 @@ def test_resume_after_kill_has_no_duplicates_or_gaps(
     pa, pb = a["t"] <= t_ckpt, b["t"] <= t_ckpt
     for col in ("t", "id", "tri", "vx", "vy", "vz"):
         np.testing.assert_array_equal(a[col][pa], b[col][pb])
-    # After it, the record continues without a gap: the first impacts after the
-    # checkpoint are the uninterrupted run's (same state; contact histories are not
-    # all restored, so velocities agree closely only for the first, free-flying ones).
+    # After it, the record continues without a gap: the first impact after the
+    # checkpoint is the uninterrupted run's, and most of the next ones.  Not all:
+    # the resumed run's set-up evaluates the contact forces once more, so grains in
+    # contact at the checkpoint drift apart by round-off and then chaotically.
     qa, qb = a["t"] > t_ckpt, b["t"] > t_ckpt
-    n = min(5, int(qa.sum()), int(qb.sum()))
-    assert n >= 1
-    np.testing.assert_allclose(a["t"][qa][:n], b["t"][qb][:n])
-    np.testing.assert_array_equal(a["id"][qa][:n], b["id"][qb][:n])
-    np.testing.assert_allclose(b["vx"][qb][:2], a["vx"][qa][:2], rtol=1e-3, atol=1e-6)
+    assert qa.sum() >= 10 and qb.sum() >= 10
+    assert b["t"][qb][0] == pytest.approx(a["t"][qa][0])
+    assert b["id"][qb][0] == a["id"][qa][0]
+    np.testing.assert_allclose(b["vx"][qb][0], a["vx"][qa][0], rtol=1e-3, atol=1e-6)
+    first_a = set(zip(a["id"][qa][:10].tolist(), a["bank"][qa][:10].tolist(), strict=True))
+    first_b = set(zip(b["id"][qb][:20].tolist(), b["bank"][qb][:20].tolist(), strict=True))
+    assert len(first_a & first_b) >= 6
     assert 0.7 < qb.sum() / qa.sum() < 1.3
     # Stats snapshots: the same times, each once.
     sa = np.loadtxt(base_run / "dem" / "stats.csv", delimiter=",", skiprows=1)

@@ -232,11 +232,15 @@ def test_mpi_resume_after_kill_matches_the_uninterrupted_run(
     pa, pb = a["t"] <= t_ckpt, b["t"] <= t_ckpt
     for col in ("t", "id", "tri", "vx", "vy", "vz"):
         np.testing.assert_array_equal(a[col][pa].to_numpy(), b[col][pb].to_numpy())
+    # No gap after it: the first impact is the uninterrupted run's, and most of the
+    # next ones (grains in contact at the checkpoint drift apart, see test_dem.py).
     qa, qb = a["t"] > t_ckpt, b["t"] > t_ckpt
-    n = min(5, int(qa.sum()), int(qb.sum()))
-    assert n >= 1
-    np.testing.assert_allclose(a["t"][qa][:n], b["t"][qb][:n])
-    np.testing.assert_array_equal(a["id"][qa][:n], b["id"][qb][:n])
+    assert qa.sum() >= 10 and qb.sum() >= 10
+    assert b["t"][qb].iloc[0] == pytest.approx(a["t"][qa].iloc[0])
+    assert b["id"][qb].iloc[0] == a["id"][qa].iloc[0]
+    first_a = set(zip(a["id"][qa][:10].tolist(), a["bank"][qa][:10].tolist(), strict=True))
+    first_b = set(zip(b["id"][qb][:20].tolist(), b["bank"][qb][:20].tolist(), strict=True))
+    assert len(first_a & first_b) >= 6
     assert 0.7 < qb.sum() / qa.sum() < 1.3
     assert summary["inserted_count"] == s[2]["inserted_count"]
     assert summary["inserted_count"] == summary["present_count"] + summary["removed_count"]
