@@ -182,7 +182,8 @@ class Dem:
     dt_s: float | None = _pos(None, hi=1.0e-2, doc="explicit time step; overrides the fraction")
     allow_large_dt: bool = field(default=False, metadata={"doc": "permit dt > T/10 (studies)"})
     coupling_interval_steps: int = _num(100, 1, 1000000)
-    impact_sample_steps: int | None = _num(None, 1, 100000, doc="default: below T/(4 dt)")
+    impact_sample_steps: int | None = _num(None, 1, 100000,
+                                           doc="default: about T/(3 dt); at most T/(2 dt)")
     stats_interval_s: float = _pos(0.05, hi=100.0)
     checkpoint_interval_s: float = _pos(1.0, hi=1.0e5)
     lid_height_m: float | None = _pos(None, doc="paper mode; default: hop height H_s of eq 29")

@@ -18,13 +18,20 @@ LIGGGHTS applies ``F = Ksl (uf - v)`` with the live velocity every step.
 
 Walls: ``bed``, ``leftBank``, ``rightBank`` (impacts recorded), a lid (``paper``
 mode at ``H_s`` above the bed, eq 29, or ``dem.lid_height_m``; ``free`` mode at
-the bank top so that no grain leaves the channel) and the inlet face.  Feed:
+the bank top so that no grain leaves the channel) and the inlet face.  The bed
+is by default the geometry's bed with one quad across per station interval
+(:func:`coarse_bed`, ``dem.bed_mesh``): LIGGGHTS checks each grain against every
+triangle near it every step, and grain-wall work dominates a run of sparse
+bedload (97 % of the loop time of the default case with 10 quads across, and
+the coarse bed halves it); bed impacts are mapped back to the geometry's
+triangle under the contact point (:class:`coupler.impacts.BedRefiner`).  Feed:
 ``fix insert/rate/region`` in a box just downstream of the inlet and inside the
 lid, at ``feed_rate * W * rho_s`` kg/s; overlapping candidates are retried.
 Outlet: ``massflow/mesh`` on ``outlet.stl`` deletes and counts grains.
 
 Records (``docs/ARCHITECTURE.md``): ``impacts.csv`` (:mod:`coupler.impacts`,
-sampled every ``K`` steps with ``K dt <= T/4``), ``stats.csv`` every
+sampled every ``K`` steps, ``K dt`` about ``T/3`` by default and at most
+``T/2``), ``stats.csv`` every
 ``dem.stats_interval_s``, ``summary.json``.  Checkpoints every
 ``dem.checkpoint_interval_s``: a LIGGGHTS restart file plus the recorder state
 (``restart/state.<step>.npz``, written after the restart file, so the newest
@@ -32,12 +39,12 @@ state always has its restart file).  ``resume=True`` cuts ``impacts.csv`` and
 ``stats.csv`` back to their sizes at that checkpoint and continues: no
 duplicate and no missing rows.
 
-Cost (measured, 2-core machine, 1000 grains in the Mishra flume): bare DEM about
-0.17 us per grain-step in one long ``run``; the drag fixes add nothing measurable;
-the production loop (a ``run`` call every ``K`` = 7 steps, contact sampling,
-drag refresh every ~100 steps) about 0.24 us, because each ``run`` call repeats a
-force evaluation in its set-up.  ``dem.impact_sample_steps`` up to ``T/(2 dt)``
-is accepted and cuts that overhead.
+Cost: ``python -m coupler.bench dem`` (:mod:`coupler.dem_bench`) times the
+production loop against the bare DEM on the same grains; ``summary.json`` keeps
+the time spent sampling contacts (``sampling_s``) and refreshing the drag
+(``drag_refresh_s``).  Each sample costs a ``run`` call, LIGGGHTS' evaluation of
+the wall-contact compute and the detector; ``dem.impact_sample_steps`` up to
+``T/(2 dt)`` is accepted and cuts that cost.
 
 MPI (``nprocs`` > 1).  The same worker runs on every rank under ``mpirun``
 (:func:`coupler.liggghts.run_mpi`); LIGGGHTS cuts the box along x only

@@ -23,6 +23,7 @@ at a time around a common base.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 import logging
@@ -47,11 +48,16 @@ from coupler.errors import CouplerError
 from coupler.progress import Progress, ProgressCallback, null_progress
 
 __all__ = [
+    "PRESETS",
+    "PRESET_SEEDS",
     "STUDY_OVERRIDES",
     "SWEEPS",
     "Sweep",
     "Variant",
     "parse_vary",
+    "pooled_l2",
+    "preset_study",
+    "preset_summary",
     "run_study",
     "standard_study",
     "variant_metrics",
@@ -80,7 +86,11 @@ class Variant:
     def dirname(self) -> str:
         """A file-name-safe form of the label."""
         slug = re.sub(r"[^A-Za-z0-9_.=-]+", "_", self.label.replace(",", "__"))
-        return slug[:120]
+        if len(slug) <= 120:
+            return slug
+        # Cut labels would merge variants that differ only at the end (a seed).
+        digest = hashlib.sha256(self.label.encode()).hexdigest()[:12]
+        return f"{slug[:107]}~{digest}"
 
 
 def parse_vary(items: list[str]) -> dict[str, list[str]]:
@@ -153,10 +163,23 @@ def _reuse_stages(target: Path, pool: list[Path]) -> list[str]:
                 shutil.rmtree(target / st, ignore_errors=True)
                 shutil.copytree(other / st, target / st, symlinks=True)
                 reused.append(st)
+                _inherit_cost(target, other, st)
                 break
         else:
             break  # downstream keys depend on this stage's output: nothing more to reuse
     return reused
+
+
+def _inherit_cost(target: Path, source: Path, stage: str) -> None:
+    """Give a variant that reuses another's DEM that run's measured CPU and wall time.
+
+    The DEM is nearly all of a variant's cost; a variant that copied it would
+    otherwise record the few milliseconds of the copy as its cost.
+    """
+    rec = pipeline._read_json(source / _RUN_RECORD)
+    if (stage == "dem" and rec is not None and "dem" in str(rec.get("computed", "")).split("+")
+            and not (target / _RUN_RECORD).exists()):
+        pipeline._write_json(target / _RUN_RECORD, {**rec, "cost_from": source.name})
 
 
 def variant_metrics(run_dir: Path) -> dict[str, Any]:
@@ -182,11 +205,7 @@ def _impact_metrics(run_dir: Path) -> dict[str, Any]:
     imp = records.read_impacts(run_dir / "dem", Centerline(case.channel),
                                case.grain.density_kg_m3)
     banks = imp[imp["bank"].isin(["left", "right"])]
-    method = case.erosion.method
-    table = pd.read_csv(run_dir / "post" / f"width_{method}.csv")
-    profiles: dict[str, list[float]] = {
-        "edges": [*table["s_lo_m"].tolist(), float(table["s_hi_m"].iloc[-1])]}
-    profiles.update({b: table[b].tolist() for b in _BANKS if b in table})
+    profiles = _width_profile(run_dir)
     return {
         "impact_count": len(banks),
         "mean_impact_speed_m_s": float(banks["speed"].mean()) if len(banks) else math.nan,
@@ -194,6 +213,17 @@ def _impact_metrics(run_dir: Path) -> dict[str, Any]:
         if len(banks) else math.nan,
         "width_profiles": json.dumps(profiles),
     }
+
+
+def _width_profile(run_dir: Path) -> dict[str, Any]:
+    """The post stage's width table of the case's method: edges and one list per bank."""
+    method = pipeline.load_run_case(run_dir).erosion.method
+    table = pd.read_csv(run_dir / "post" / f"width_{method}.csv")
+    profiles: dict[str, Any] = {
+        "method": method,
+        "edges": [*table["s_lo_m"].tolist(), float(table["s_hi_m"].iloc[-1])]}
+    profiles.update({b: table[b].tolist() for b in _BANKS if b in table})
+    return profiles
 
 
 def _step_profile(edges: NDArray[np.float64], values: NDArray[np.float64],
@@ -244,6 +274,30 @@ def _rel_l2(a: NDArray[np.float64], b: NDArray[np.float64],
         diff = float(np.sqrt(np.sum(w * (fa - fb) ** 2)))
         ref = float(np.sqrt(np.sum(w * fb ** 2)))
     return diff / ref if ref > 0 else math.nan
+
+
+_EXTENSIVE_METHODS = frozenset({"paper"})
+"""Width methods whose value per bin is a sum over the bin: proportional to its length."""
+
+
+def _per_metre(profile: dict[str, Any], bank: str) -> NDArray[np.float64]:
+    """A bank's width profile in a form that does not depend on the bin length.
+
+    The eq-30 ``paper`` width of a bin sums the bin's impacts, so it doubles when the
+    bin does: it is divided by the bin length (width per metre of channel).  The
+    ``mass-balance`` width spreads a volume over the bin's bank area and is already
+    independent of the bin length; so is a profile without a recorded method.
+
+    Raises:
+        ValueError: Edges that do not fit the profile.
+    """
+    values = np.asarray(profile.get(bank, []), dtype=float)
+    if profile.get("method") not in _EXTENSIVE_METHODS:
+        return values
+    lengths = np.diff(np.asarray(profile["edges"], dtype=float))
+    if lengths.shape != values.shape:
+        raise ValueError("bin edges must have one more entry than the profile")
+    return values / lengths
 
 
 def _pool(run_dir: Path, study_dir: Path) -> list[Path]:
@@ -379,8 +433,7 @@ def _compare(table: pd.DataFrame, ref_i: int | None) -> pd.DataFrame:
     refp = profiles[ref_i]
     for bank in _BANKS:
         table[f"width_l2_{bank}"] = [
-            _rel_l2(np.asarray(p.get(bank, []), dtype=float),
-                    np.asarray(refp.get(bank, []), dtype=float),
+            _rel_l2(_per_metre(p, bank), _per_metre(refp, bank),
                     np.asarray(p["edges"], dtype=float),
                     np.asarray(refp["edges"], dtype=float))
             if bank in p and bank in refp else math.nan for p in profiles]
@@ -420,10 +473,14 @@ STUDY_OVERRIDES: tuple[str, ...] = (
     "dem.duration_s=1.5",
     "dem.feed_rate_m2_s=2e-06",
     "dem.checkpoint_interval_s=0.5",
+    "dem.impact_sample_steps=10",
 )
 """The study case: the smoke flume (coarse mesh, the cases' softened grains, dt = T/30),
 one wave, a short entry reach so that grains reach the first bend soon, 1.5 s of
-DEM at about 19 times the paper's feed."""
+DEM at about 19 times the paper's feed.  The impact-sampling interval is fixed at
+``K = 10`` (T/3 at T/30, the case default) so that variants that change the contact
+time (``youngs``, ``quartz``) keep it at T/3 rather than following the default's
+``floor`` rounding."""
 
 
 @dataclass(frozen=True)
@@ -444,18 +501,39 @@ SWEEPS: tuple[Sweep, ...] = (
     Sweep("dt", "dem.dt_over_contact_time", ("0.1", "0.0333333333", "0.0166666667"),
           "0.0166666667", paired=("dem.impact_sample_steps=3", "dem.impact_sample_steps=10",
                                   "dem.impact_sample_steps=20")),
-    Sweep("seed", "dem.seed", ("4242", "4243"), "4242"),
+    # Not 4244: coupler.dem derives the LIGGGHTS primes from the seed by searching
+    # upwards, so neighbouring seeds can share them (4244 runs exactly as 4243).
+    Sweep("seed", "dem.seed", ("4242", "4243", "4342"), "4242"),
+    # Nothing physical changes (dt by 1e-5 of itself, same seed); the trajectories,
+    # chaotic through the grain-grain and grain-wall contacts, do: the noise floor of
+    # the paired (same-seed) comparisons of every other sweep.
+    Sweep("floor", "dem.dt_over_contact_time", ("0.0333336667", "0.0333333333"),
+          "0.0333333333", paired=("dem.impact_sample_steps=10", "dem.impact_sample_steps=10")),
     Sweep("youngs", "dem.grain_youngs_modulus_pa", ("5e6", "1e7", "5e7", "5e8"), "5e8"),
     Sweep("coupling", "dem.coupling_interval_steps", ("400", "100", "25"), "25"),
     Sweep("bin", "erosion.bin_m", ("0.04", "0.02", "0.01"), "0.01"),
     Sweep("mode", "dem.mode", ("paper", "free"), "free"),
     Sweep("mesh", "mesh.cell_length_m", ("0.02", "0.01", "0.005"), "0.005"),
     Sweep("flow", "flow.model", ("depth-averaged", "rans3d"), "rans3d"),
-    Sweep("quartz", "dem.grain_youngs_modulus_pa", ("1e7", "5e7", "7e10"), "7e10",
-          ("dem.duration_s=0.1",)),
+    # Quartz takes 30 times the steps of the base (about 15.6M in 1.5 s).
+    Sweep("quartz", "dem.grain_youngs_modulus_pa", ("1e7", "5e8", "7e10"), "7e10"),
 )
 """One factor at a time; every sweep contains the base value, whose variant reuses
 all four stages of the base run."""
+
+PRESETS: dict[str, tuple[str, ...]] = {
+    "fast": ("dem.dt_over_contact_time=0.1", "dem.impact_sample_steps=3",
+             "dem.grain_youngs_modulus_pa=5e6", "dem.coupling_interval_steps=100"),
+    "default": ("dem.dt_over_contact_time=0.0333333333", "dem.impact_sample_steps=10",
+                "dem.grain_youngs_modulus_pa=1e7", "dem.coupling_interval_steps=100"),
+    "reference": ("dem.dt_over_contact_time=0.0166666667", "dem.impact_sample_steps=20",
+                  "dem.grain_youngs_modulus_pa=5e8", "dem.coupling_interval_steps=25"),
+}
+"""The DEM settings of the presets, all factors together (``K dt`` stays near T/3)."""
+PRESET_REFERENCE = "reference"
+PRESET_SEEDS: tuple[str, ...] = ("4242", "4243", "4342")
+"""Each seed is one paired comparison: every preset runs on the same seed (seeds
+whose LIGGGHTS insertion primes differ, see the ``seed`` sweep)."""
 
 
 def standard_study(
@@ -468,7 +546,8 @@ def standard_study(
         workdir: Where the base run ``study-base/`` lives (kept between calls, so a
             second call reuses every finished variant); default a directory under the
             system temporary directory.
-        only: Tags of the sweeps to run (default all of :data:`SWEEPS`).
+        only: Tags of the sweeps to run (default all of :data:`SWEEPS` and
+            ``presets``, the combined presets of :func:`preset_study`).
         progress: Progress callback.
 
     Returns:
@@ -496,7 +575,121 @@ def standard_study(
             continue
         for rec in table.to_dict(orient="records"):
             rows.append({"sweep": sw.tag, **{k: rec.get(k) for k in _SUMMARY_COLUMNS}})
+    if only is None or "presets" in only:
+        preset_rows = preset_study(run, progress=progress)
+        rows.extend(preset_rows)
+        rows.extend(preset_summary(preset_rows, pooled_l2(run)))
     return rows
+
+
+def preset_study(run_dir: Path, *, seeds: tuple[str, ...] = PRESET_SEEDS,
+                 progress: ProgressCallback | None = None) -> list[dict[str, Any]]:
+    """Every preset of :data:`PRESETS` against the reference preset, once per seed.
+
+    Args:
+        run_dir: The base run (its case supplies everything the presets do not set).
+        seeds: One study (``results-presets-<seed>.csv``) per seed, every preset on
+            that seed, so that each difference is a paired comparison.
+        progress: Progress callback.
+
+    Returns:
+        One row per preset and seed (``sweep`` = ``presets-<seed>``, ``preset``).
+    """
+    names = list(PRESETS)
+    rows: list[dict[str, Any]] = []
+    for seed in seeds:
+        tag = f"presets-{seed}"
+        points = [(f"dem.seed={seed}", *PRESETS[n]) for n in names]
+        ref = ",".join((f"dem.seed={seed}", *PRESETS[PRESET_REFERENCE]))
+        try:
+            table = run_study(run_dir, {}, reference=ref, points=points, tag=tag,
+                              progress=progress)
+        except Exception as exc:  # one failing seed must not hide the others
+            log.exception("preset study %s failed", tag)
+            rows.append({"sweep": tag, "error": f"{type(exc).__name__}: {exc}"})
+            continue
+        for name, rec in zip(names, table.to_dict(orient="records"), strict=True):
+            rows.append({"sweep": tag, "preset": name, "seed": seed,
+                         **{k: rec.get(k) for k in (*_SUMMARY_COLUMNS, "width_l2_both",
+                                                    "computed", "error")}})
+    return rows
+
+
+def pooled_l2(run_dir: Path, *, seeds: tuple[str, ...] = PRESET_SEEDS,
+              ) -> dict[str, dict[str, float]]:
+    """Relative L2 of each preset's seed-averaged width profile against the reference's.
+
+    Averaging over ``n`` seeds divides the seed noise of a profile by about
+    ``sqrt(n)``, so this resolves smaller systematic differences than the per-seed
+    comparisons of :func:`preset_study`.  Only presets finished on every seed count.
+
+    Args:
+        run_dir: The base run whose ``study/`` holds the preset variants.
+        seeds: The seeds to average over.
+
+    Returns:
+        {preset: {bank: L2}} for ``left``, ``right`` and ``both``; empty when the
+        reference is not finished on every seed.
+    """
+    study_dir = run_dir / "study"
+    means: dict[str, dict[str, Any]] = {}
+    for name in PRESETS:
+        profiles = []
+        for seed in seeds:
+            vdir = study_dir / Variant((f"dem.seed={seed}", *PRESETS[name])).dirname
+            info = pipeline._read_json(vdir / "post" / pipeline.STAGE_FILE)
+            if info is None or info.get("state") != "done":
+                break
+            profiles.append(_width_profile(vdir))
+        else:
+            if profiles:
+                mean: dict[str, Any] = {"edges": profiles[0]["edges"]}
+                for bank in _BANKS:
+                    mean[bank] = np.mean([_per_metre(p, bank) for p in profiles], axis=0)
+                means[name] = mean
+    ref = means.get(PRESET_REFERENCE)
+    if ref is None:
+        return {}
+    edges_ref = np.asarray(ref["edges"], dtype=float)
+    return {name: {bank: _rel_l2(m[bank], ref[bank], np.asarray(m["edges"], dtype=float),
+                                 edges_ref) for bank in _BANKS}
+            for name, m in means.items()}
+
+
+def preset_summary(rows: list[dict[str, Any]],
+                   pooled: dict[str, dict[str, float]] | None = None) -> list[dict[str, Any]]:
+    """Mean and sample standard deviation over the seeds of each preset's numbers.
+
+    Args:
+        rows: Rows of :func:`preset_study`; failed ones (with an ``error``) are left out.
+        pooled: :func:`pooled_l2` of the same study, added as ``width_l2_pooled_<bank>``.
+
+    Returns:
+        One row per preset (``sweep`` = ``presets``): ``n`` seeds, ``<col>_mean`` and
+        ``<col>_sd`` (NaN for fewer than two seeds) of the width L2 per bank, the DEM
+        wall time, the CPU time of the run that computed the DEM (rows whose DEM was
+        neither computed nor inherited by the variant are left out of it) and the DEM
+        steps.
+    """
+    cols = ("width_l2_left", "width_l2_right", "width_l2_both", "wall_dem_s",
+            "run_cpu_s", "dem_steps", "impact_count")
+    out = []
+    for name in PRESETS:
+        mine = [r for r in rows if r.get("preset") == name and not r.get("error")]
+        if not mine:
+            continue
+        row: dict[str, Any] = {"sweep": "presets", "preset": name, "n": len(mine)}
+        for col in cols:
+            use = [r for r in mine
+                   if col != "run_cpu_s" or "dem" in str(r.get("computed", "")).split("+")]
+            vals = np.array([float(r.get(col, math.nan)) for r in use], dtype=float)
+            vals = vals[np.isfinite(vals)]
+            row[f"{col}_mean"] = float(vals.mean()) if vals.size else math.nan
+            row[f"{col}_sd"] = float(vals.std(ddof=1)) if vals.size > 1 else math.nan
+        for bank, val in (pooled or {}).get(name, {}).items():
+            row[f"width_l2_pooled_{bank}"] = val
+        out.append(row)
+    return out
 
 
 _SUMMARY_COLUMNS = (

@@ -175,12 +175,24 @@ def check_impacts_on_walls(case: Case, run: Path) -> dict[str, int]:
         tris = read_stl(run / "geometry" / f"{stl}.stl")
         k = imp["tri"][sel]
         assert np.all((k >= 0) & (k < len(tris)))
+        hit = tris[k]
+        if bank == "bed" and case.dem.bed_mesh == "coarse":
+            # The record names the geometry triangle under the point (in plan); the
+            # grain touched the DEM's coarse bed, whose quad holds that triangle.
+            flat = c[sel] * [1.0, 1.0, 0.0]
+            q = closest_points(flat, tris[k] * [1.0, 1.0, 0.0])
+            assert np.max(np.linalg.norm(q - flat, axis=1)) < 1e-7
+            coarse = read_stl(run / "dem" / "mesh" / "bed.stl")
+            pair = 2 * (k // (2 * case.mesh.cells_across))
+            d0 = np.linalg.norm(closest_points(c[sel], coarse[pair]) - c[sel], axis=1)
+            d1 = np.linalg.norm(closest_points(c[sel], coarse[pair + 1]) - c[sel], axis=1)
+            hit = np.where((d0 <= d1)[:, None, None], coarse[pair], coarse[pair + 1])
         # On its own triangle (the record's coordinates carry 9 digits).
-        q = closest_points(c[sel], tris[k])
+        q = closest_points(c[sel], hit)
         assert np.max(np.linalg.norm(q - c[sel], axis=1)) < 1e-7
         # The recorded normal is that triangle's, pointing into the water.
         nrm = np.column_stack([imp["nx"][sel], imp["ny"][sel], imp["nz"][sel]])
-        np.testing.assert_allclose(nrm, triangle_normals(tris)[k], atol=1e-6)
+        np.testing.assert_allclose(nrm, triangle_normals(hit), atol=1e-6)
         if bank == "bed":
             zb = cl.z_bed(s[sel])
             assert np.max(np.abs(c[sel, 2] - zb)) <= case.channel.slope * ds + 1e-7

@@ -10,9 +10,21 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from coupler import pipeline
+from coupler import pipeline, study
 from coupler.config import CaseError, case_to_toml, load_case
-from coupler.study import Variant, _rel_l2, parse_vary, run_study, variants
+from coupler.study import (
+    PRESETS,
+    Variant,
+    _compare,
+    _inherit_cost,
+    _rel_l2,
+    parse_vary,
+    pooled_l2,
+    preset_study,
+    preset_summary,
+    run_study,
+    variants,
+)
 from tests.solvers import needs_gmsh, needs_liggghts, needs_openfoam
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,6 +92,185 @@ def test_rel_l2_different_bins_compares_functions_of_s() -> None:
         3.0 / math.sqrt(10.0))
 
 
+def _profile_table(profiles: list[dict[str, object]]) -> pd.DataFrame:
+    """A results table as ``_compare`` sees it: one finished variant per profile."""
+    rows = [{"variant": f"v{i}", "error": "", "width_profiles": json.dumps(p),
+             "mean_impact_speed_m_s": 0.1, "mean_impact_angle_deg": 1.0, "impact_count": 1,
+             **{f"wall_{st}_s": 1.0 for st in pipeline.STAGES}}
+            for i, p in enumerate(profiles)]
+    return pd.DataFrame(rows)
+
+
+def test_paper_widths_of_different_bins_are_compared_per_metre() -> None:
+    # Eq 30 sums the impacts of a bin: the same impacts binned by 0.02 m give the sum
+    # of each pair of 0.01 m bins.
+    fine_e, coarse_e = [0.0, 0.01, 0.02, 0.03, 0.04], [0.0, 0.02, 0.04]
+    fine = {"method": "paper", "edges": fine_e, "left": [1.0, 1.0, 3.0, 3.0],
+            "right": [1.0, 2.0, 3.0, 3.0], "both": [2.0, 3.0, 6.0, 6.0]}
+    coarse = {"method": "paper", "edges": coarse_e, "left": [2.0, 6.0],
+              "right": [2.0, 6.0], "both": [4.0, 12.0]}
+    out = _compare(_profile_table([fine, coarse]), 1)
+    # Same impacts, evenly spread within each coarse bin: no difference.
+    assert out["width_l2_left"].iloc[0] == pytest.approx(0.0, abs=1e-12)
+    # Right bank per metre: fine (100, 200, 300, 300), coarse (100, 300) on 0.02 m;
+    # the second fine bin differs by 100 m/m over 0.01 m.
+    want = math.sqrt(0.01 * 100.0**2) / math.sqrt(0.02 * (100.0**2 + 300.0**2))
+    assert out["width_l2_right"].iloc[0] == pytest.approx(want)
+    # Compared as they are, every fine width is half the coarse one: a 50 % "error".
+    raw = _rel_l2(np.array(fine["left"]), np.array(coarse["left"]),
+                  np.array(fine_e), np.array(coarse_e))
+    assert raw == pytest.approx(0.5)
+
+
+def test_mass_balance_widths_are_compared_as_they_are() -> None:
+    # Mass-balance widths spread the volume over the bin's bank area: intensive.
+    fine = {"method": "mass-balance", "edges": [0.0, 0.01, 0.02, 0.03, 0.04],
+            "left": [1.0, 1.0, 3.0, 3.0], "right": [1.0, 1.0, 3.0, 4.0],
+            "both": [2.0, 2.0, 6.0, 7.0]}
+    coarse = {"method": "mass-balance", "edges": [0.0, 0.02, 0.04], "left": [1.0, 3.0],
+              "right": [1.0, 3.0], "both": [2.0, 6.0]}
+    out = _compare(_profile_table([fine, coarse]), 1)
+    assert out["width_l2_left"].iloc[0] == pytest.approx(0.0, abs=1e-12)
+    want = math.sqrt(0.01 * 1.0) / math.sqrt(0.02 * (1.0 + 9.0))
+    assert out["width_l2_right"].iloc[0] == pytest.approx(want)
+
+
+def test_same_bins_give_the_plain_relative_l2_for_both_methods() -> None:
+    edges = [0.0, 0.02, 0.04, 0.06]
+    for method in ("paper", "mass-balance"):
+        a = {"method": method, "edges": edges, "left": [1.0, 2.0, 4.0],
+             "right": [0.0, 0.0, 1.0], "both": [1.0, 2.0, 5.0]}
+        b = {"method": method, "edges": edges, "left": [1.0, 2.0, 2.0],
+             "right": [0.0, 0.0, 1.0], "both": [1.0, 2.0, 3.0]}
+        out = _compare(_profile_table([a, b]), 1)
+        assert out["width_l2_left"].iloc[0] == pytest.approx(2.0 / 3.0)
+        assert out["width_l2_right"].iloc[0] == 0.0
+        assert list(out["reference"]) == [False, True]
+
+
+def test_long_labels_keep_distinct_directory_names() -> None:
+    common = tuple(f"dem.key_number_{i}=0.0166666667" for i in range(5))
+    a, b = Variant((*common, "dem.seed=4242")), Variant((*common, "dem.seed=4243"))
+    assert len(a.label) > 120
+    assert a.dirname != b.dirname
+    assert len(a.dirname) <= 120 and len(b.dirname) <= 120
+    assert a.dirname == Variant((*common, "dem.seed=4242")).dirname
+    short = Variant(("dem.seed=1", "erosion.bin_m=0.02"))
+    assert short.dirname == "dem.seed=1__erosion.bin_m=0.02"
+
+
+def test_a_reused_dem_inherits_the_cost_of_the_run_that_computed_it(tmp_path: Path) -> None:
+    src, dst, post_only = tmp_path / "src", tmp_path / "dst", tmp_path / "post"
+    for d in (src, dst, post_only):
+        d.mkdir()
+    pipeline._write_json(src / "study-run.json",
+                         {"run_cpu_s": 83.5, "run_wall_s": 90.0, "computed": "dem+post"})
+    pipeline._write_json(post_only / "study-run.json",
+                         {"run_cpu_s": 1.0, "run_wall_s": 1.0, "computed": "post"})
+    _inherit_cost(dst, post_only, "dem")
+    assert not (dst / "study-run.json").exists()   # that run did not compute a DEM
+    _inherit_cost(dst, src, "geometry")
+    assert not (dst / "study-run.json").exists()   # only the DEM carries the cost
+    _inherit_cost(dst, src, "dem")
+    rec = json.loads((dst / "study-run.json").read_text())
+    assert rec["run_cpu_s"] == 83.5 and rec["cost_from"] == "src"
+
+
+def test_preset_summary_mean_and_sample_sd() -> None:
+    rows = [{"preset": "default", "seed": s, "width_l2_left": v, "width_l2_right": 0.1,
+             "width_l2_both": v, "wall_dem_s": 10.0 * (i + 1), "run_cpu_s": math.nan,
+             "dem_steps": 5, "impact_count": 2}
+            for i, (s, v) in enumerate([("1", 0.02), ("2", 0.04), ("3", 0.06)])]
+    rows.append({"preset": "default", "seed": "4", "error": "DEMError: boom"})
+    for seed, cpu, computed in (("1", 2.0, "dem+post"), ("2", 0.01, "")):
+        rows.append({"preset": "fast", "seed": seed, "width_l2_left": 0.3,
+                     "width_l2_right": 0.2, "width_l2_both": 0.3, "wall_dem_s": 1.0,
+                     "run_cpu_s": cpu, "computed": computed, "dem_steps": 1,
+                     "impact_count": 1})
+    pooled = {"fast": {"left": 0.25, "right": 0.5, "both": 0.3}}
+    got = {r["preset"]: r for r in preset_summary(rows, pooled)}
+    assert set(got) == {"default", "fast"}
+    d = got["default"]
+    assert d["n"] == 3
+    assert d["width_l2_left_mean"] == pytest.approx(0.04)
+    # sample sd of (0.02, 0.04, 0.06): sqrt((0.02^2 + 0 + 0.02^2) / 2) = 0.02
+    assert d["width_l2_left_sd"] == pytest.approx(0.02)
+    assert d["width_l2_right_sd"] == pytest.approx(0.0)
+    assert d["wall_dem_s_mean"] == pytest.approx(20.0)
+    assert math.isnan(d["run_cpu_s_mean"])
+    assert got["fast"]["n"] == 2 and got["fast"]["width_l2_left_sd"] == 0.0
+    # Only the run that computed its DEM counts for the CPU time.
+    assert got["fast"]["run_cpu_s_mean"] == 2.0 and math.isnan(got["fast"]["run_cpu_s_sd"])
+    assert got["fast"]["width_l2_pooled_right"] == 0.5
+    assert "width_l2_pooled_left" not in got["default"]
+
+
+def test_pooled_l2_compares_seed_averaged_profiles(tmp_path: Path) -> None:
+    study_dir = tmp_path / "run" / "study"
+    toml = case_to_toml(load_case(SMOKE))
+    lefts = {("reference", "1"): [1.0, 3.0], ("reference", "2"): [3.0, 1.0],
+             ("default", "1"): [2.0, 2.0], ("default", "2"): [2.0, 4.0],
+             ("fast", "1"): [2.0, 2.0]}   # fast misses seed 2: left out
+    for (name, seed), left in lefts.items():
+        vdir = study_dir / Variant((f"dem.seed={seed}", *PRESETS[name])).dirname
+        (vdir / "post").mkdir(parents=True)
+        (vdir / "case.toml").write_text(toml)
+        pipeline._write_json(vdir / "post" / "stage.json", {"state": "done"})
+        pd.DataFrame({"s_lo_m": [0.0, 0.02], "s_hi_m": [0.02, 0.04], "left": left,
+                      "right": [1.0, 1.0], "both": [left[0] + 1.0, left[1] + 1.0]}
+                     ).to_csv(vdir / "post" / "width_paper.csv", index=False)
+    got = pooled_l2(tmp_path / "run", seeds=("1", "2"))
+    assert set(got) == {"reference", "default"}
+    # Seed means: reference (2, 2), default (2, 3); per-seed L2 would be 1/sqrt(10)
+    # and 3/sqrt(10), the means differ by 1/sqrt(8).
+    assert got["default"]["left"] == pytest.approx(1.0 / math.sqrt(8.0))
+    assert got["default"]["right"] == 0.0
+    assert got["default"]["both"] == pytest.approx(1.0 / math.sqrt(18.0))
+    assert got["reference"]["left"] == 0.0
+    assert pooled_l2(tmp_path / "run", seeds=("1", "3")) == {}
+
+
+def _preset_metrics(run_dir: Path) -> dict[str, object]:
+    case = load_case(run_dir / "case.toml")
+    k, seed = case.dem.coupling_interval_steps, case.dem.seed
+    # Seed-dependent profile, moved by the coupling interval (25 / 100 in PRESETS).
+    left = [1.0 + seed % 10, 1.0 + k / 25.0]
+    prof = {"method": "paper", "edges": [0.0, 0.02, 0.04], "left": left,
+            "right": [1.0, 1.0], "both": [left[0] + 1.0, left[1] + 1.0]}
+    return {**{f"wall_{st}_s": 1.0 for st in pipeline.STAGES}, "dem_steps": 10,
+            "impact_count": seed, "mean_impact_speed_m_s": 0.1,
+            "mean_impact_angle_deg": 1.0, "width_profiles": json.dumps(prof)}
+
+
+def test_preset_study_pairs_every_preset_with_the_reference_on_its_seed(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    def fake_run(vdir: Path, **kw: object) -> dict[str, dict[str, object]]:
+        return {st: {"skipped": False, "wall_s": 1.0} for st in pipeline.STAGES}
+
+    monkeypatch.setattr(study.pipeline, "run", fake_run)
+    monkeypatch.setattr(study, "variant_metrics", _preset_metrics)
+    run = _case_only_run(tmp_path)
+    rows = preset_study(run, seeds=("11", "12"))
+    assert [(r["seed"], r["preset"]) for r in rows] == [
+        (s, n) for s in ("11", "12") for n in PRESETS]
+    for seed in ("11", "12"):
+        csv = pd.read_csv(run / "study" / f"results-presets-{seed}.csv")
+        assert list(csv["reference"]) == [n == "reference" for n in PRESETS]
+        assert set(csv["dem.seed"].astype(str)) == {seed}
+    by = {(r["seed"], r["preset"]): r for r in rows}
+    # Seed 11, left bank: default (2, 5) and fast (2, 5) against reference (2, 2).
+    want = 3.0 / math.sqrt(2.0**2 + 2.0**2)
+    assert by[("11", "default")]["width_l2_left"] == pytest.approx(want)
+    assert by[("11", "fast")]["width_l2_left"] == pytest.approx(want)
+    assert by[("12", "reference")]["width_l2_left"] == 0.0
+    # Seed 12: (3, 5) against (3, 2).
+    assert by[("12", "default")]["width_l2_left"] == pytest.approx(
+        3.0 / math.sqrt(3.0**2 + 2.0**2))
+    summary = {r["preset"]: r for r in preset_summary(rows)}
+    assert summary["reference"]["width_l2_left_mean"] == 0.0
+    assert summary["default"]["n"] == 2
+
+
 @pytest.mark.parametrize(("a", "b", "ea", "eb"), [
     ([1.0, 2.0], [1.0, 2.0, 3.0], None, None),                 # shapes differ, no edges
     ([1.0, 2.0], [1.0, 2.0], [0.0, 0.1], [0.0, 0.1, 0.2]),     # edges do not fit
@@ -133,7 +324,6 @@ def _fake_metrics(run_dir: Path) -> dict[str, object]:
 
 def test_a_failed_variant_is_reported_and_the_others_compared(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from coupler import study
     from coupler.errors import DEMError
 
     def fake_run(vdir: Path, **kw: object) -> dict[str, dict[str, object]]:
