@@ -187,7 +187,7 @@ def _dem_scaling(root: Path) -> list[dict[str, Any]]:
         walls[nprocs] = time.perf_counter() - t0
         rows.append({"flow": "dem (smoke, 1 wave, 0.2 s)", "np": nprocs,
                      "grains": summary["present_count"], "wall_s": walls[nprocs],
-                     "iterations": summary["steps"], "load_1min": load})
+                     "steps": summary["steps"], "load_1min": load})
     rows[-1]["ratio_np1_over_np2"] = walls[1] / walls[2]
     return rows
 
