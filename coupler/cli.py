@@ -102,8 +102,32 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--list", action="store_true", help="list the checks")
     v.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     v.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    slurm.add_cli(sub)
+    sb = sub.add_parser("submit", help="run the stages as a chain of Slurm jobs")
+    sb.add_argument("run", type=Path)
+    sb.add_argument("--nodes", type=int, default=1, help="nodes of the flow and DEM jobs")
+    sb.add_argument("--ntasks", type=int, default=1,
+                    help="MPI ranks of the flow and DEM jobs (coupler run --np)")
+    sb.add_argument("--time", default="01:00:00", help="wall-time limit of each job")
+    sb.add_argument("--partition", default=None)
+    sb.add_argument("--account", default=None)
+    sb.add_argument("--dry-run", action="store_true",
+                    help="write and print the job scripts, submit nothing")
     return ap
+
+
+def _cmd_submit(args: argparse.Namespace) -> int:
+    out = slurm.submit(args.run, nodes=args.nodes, ntasks=args.ntasks, time=args.time,
+                       partition=args.partition, account=args.account, dry_run=args.dry_run)
+    if args.dry_run:
+        job_dir = Path(args.run).resolve() / slurm.JOB_DIR
+        for st, text in zip(slurm.JOB_STAGES, out, strict=True):
+            print(f"# ===== {job_dir / (st + '.sbatch')}")
+            print(text, end="" if text.endswith("\n") else "\n")
+        return 0
+    for st, jid in zip(slurm.JOB_STAGES, out, strict=True):
+        print(f"{st}: job {jid}")
+    print(f"`coupler status {args.run}` shows their states")
+    return 0
 
 
 def _cmd_case(args: argparse.Namespace, progress: ProgressPrinter) -> int:
@@ -231,7 +255,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.cmd == "verify":
             return _cmd_verify(args)
         if args.cmd == "submit":
-            return slurm.cmd_submit(args)
+            return _cmd_submit(args)
     except CaseError as exc:
         print(f"coupler: error: {exc}", file=sys.stderr)
         return 2

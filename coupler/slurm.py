@@ -15,7 +15,6 @@ newline or ``;`` in a partition name would otherwise become a command.
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import os
@@ -39,8 +38,6 @@ __all__ = [
     "JOB_STAGES",
     "SlurmError",
     "SlurmOptionError",
-    "add_cli",
-    "cmd_submit",
     "job_states",
     "job_status_lines",
     "parse_time",
@@ -469,34 +466,3 @@ def job_status_lines(run_dir: str | Path) -> list[str]:
     states = job_states(run_dir)
     return [f"job {j['stage']:5s} {j['id']:>8s} {states.get(j['stage'], 'UNKNOWN')}"
             for j in record.get("jobs", [])]
-
-
-def add_cli(subparsers: Any) -> argparse.ArgumentParser:
-    """Add the ``submit`` command to the ``coupler`` CLI's subparsers."""
-    p = subparsers.add_parser("submit", help="run the stages as a chain of Slurm jobs")
-    p.add_argument("run", type=Path)
-    p.add_argument("--nodes", type=int, default=1, help="nodes of the flow and DEM jobs")
-    p.add_argument("--ntasks", type=int, default=1,
-                   help="MPI ranks of the flow and DEM jobs (coupler run --np)")
-    p.add_argument("--time", default="01:00:00", help="wall-time limit of each job")
-    p.add_argument("--partition", default=None)
-    p.add_argument("--account", default=None)
-    p.add_argument("--dry-run", action="store_true",
-                   help="write and print the job scripts, submit nothing")
-    return p
-
-
-def cmd_submit(args: argparse.Namespace) -> int:
-    """Run ``coupler submit``: print the job ids, or the scripts with ``--dry-run``."""
-    out = submit(args.run, nodes=args.nodes, ntasks=args.ntasks, time=args.time,
-                 partition=args.partition, account=args.account, dry_run=args.dry_run)
-    if args.dry_run:
-        job_dir = Path(args.run).resolve() / JOB_DIR
-        for st, text in zip(JOB_STAGES, out, strict=True):
-            print(f"# ===== {job_dir / (st + '.sbatch')}")
-            print(text, end="" if text.endswith("\n") else "\n")
-        return 0
-    for st, jid in zip(JOB_STAGES, out, strict=True):
-        print(f"{st}: job {jid}")
-    print(f"`coupler status {args.run}` shows their states")
-    return 0

@@ -11,7 +11,6 @@ propagation, in well under a minute), one on the smoke case with the real stages
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 import shlex
@@ -24,7 +23,7 @@ from pathlib import Path
 
 import pytest
 
-from coupler import pipeline, slurm
+from coupler import cli, pipeline, slurm
 from coupler.config import case_to_toml, load_case
 from coupler.errors import SolverError
 
@@ -179,11 +178,8 @@ def test_dry_run_returns_the_scripts_and_submits_nothing(
 
 def test_cli_dry_run_prints_every_script(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     run = make_run(tmp_path)
-    ap = argparse.ArgumentParser()
-    slurm.add_cli(ap.add_subparsers(dest="cmd"))
-    args = ap.parse_args(["submit", str(run), "--ntasks", "2", "--time", "30",
-                          "--partition", "debug", "--dry-run"])
-    assert slurm.cmd_submit(args) == 0
+    assert cli.main(["submit", str(run), "--ntasks", "2", "--time", "30",
+                     "--partition", "debug", "--dry-run"]) == 0
     out = capsys.readouterr().out
     for st in slurm.JOB_STAGES:
         assert (run / "job" / f"{st}.sbatch").read_text() in out
