@@ -37,7 +37,11 @@ sampled every ``K`` steps, ``K dt`` about ``T/3`` by default and at most
 (``restart/state.<step>.npz``, written after the restart file, so the newest
 state always has its restart file).  ``resume=True`` cuts ``impacts.csv`` and
 ``stats.csv`` back to their sizes at that checkpoint and continues: no
-duplicate and no missing rows.
+duplicate and no missing rows.  The continuation is the same physics, not the
+same trajectories: LIGGGHTS restarts the feed's random generator from its seed
+(grains inserted after the checkpoint start elsewhere in the feed box), and the
+grains already in the flume drift apart from the uninterrupted run by about a
+micrometre in the first 0.02 s (measured on the test flume).
 
 Cost: ``python -m coupler.bench dem`` (:mod:`coupler.dem_bench`) times the
 production loop against the bare DEM on the same grains; ``summary.json`` keeps

@@ -48,13 +48,17 @@ from coupler.errors import CouplerError
 from coupler.progress import Progress, ProgressCallback, null_progress
 
 __all__ = [
+    "FACTORS",
     "PRESETS",
     "PRESET_SEEDS",
     "STUDY_OVERRIDES",
     "SWEEPS",
     "Sweep",
     "Variant",
+    "factor_points",
+    "factor_study",
     "parse_vary",
+    "pooled_compare",
     "pooled_l2",
     "preset_study",
     "preset_summary",
@@ -546,8 +550,9 @@ def standard_study(
         workdir: Where the base run ``study-base/`` lives (kept between calls, so a
             second call reuses every finished variant); default a directory under the
             system temporary directory.
-        only: Tags of the sweeps to run (default all of :data:`SWEEPS` and
-            ``presets``, the combined presets of :func:`preset_study`).
+        only: Tags of the sweeps to run (default all of :data:`SWEEPS`,
+            ``presets`` (the combined presets of :func:`preset_study`) and ``factors``
+            (:func:`factor_study`)).
         progress: Progress callback.
 
     Returns:
@@ -579,6 +584,8 @@ def standard_study(
         preset_rows = preset_study(run, progress=progress)
         rows.extend(preset_rows)
         rows.extend(preset_summary(preset_rows, pooled_l2(run)))
+    if only is None or "factors" in only:
+        rows.extend(factor_study(run, progress=progress))
     return rows
 
 
@@ -615,6 +622,75 @@ def preset_study(run_dir: Path, *, seeds: tuple[str, ...] = PRESET_SEEDS,
     return rows
 
 
+FACTORS: dict[str, tuple[str, ...]] = {
+    "dt": ("dem.dt_over_contact_time", "dem.impact_sample_steps"),
+    "youngs": ("dem.grain_youngs_modulus_pa",),
+    "coupling": ("dem.coupling_interval_steps",),
+}
+"""The settings in which the presets differ, grouped into the factors that change together."""
+FACTOR_BASE = "default"
+
+
+def factor_points(preset: str) -> dict[str, tuple[str, ...]]:
+    """The ``default`` preset with one factor at a time set to ``preset``'s value.
+
+    Returns:
+        {factor: overrides} for every factor in which ``preset`` differs from
+        ``default`` (empty for ``default`` itself).
+    """
+    base = dict(o.split("=", 1) for o in PRESETS[FACTOR_BASE])
+    other = dict(o.split("=", 1) for o in PRESETS[preset])
+    out = {}
+    for factor, keys in FACTORS.items():
+        if all(base[k] == other[k] for k in keys):
+            continue
+        out[factor] = tuple(f"{k}={other[k] if k in keys else v}" for k, v in base.items())
+    return out
+
+
+def factor_study(run_dir: Path, *, seeds: tuple[str, ...] = PRESET_SEEDS,
+                 presets: tuple[str, ...] = ("fast", PRESET_REFERENCE),
+                 progress: ProgressCallback | None = None) -> list[dict[str, Any]]:
+    """Which factor makes a preset differ from ``default``: one factor at a time, per seed.
+
+    For every seed, ``default`` is the reference and each variant sets one factor of
+    :data:`FACTORS` to the value of one of ``presets`` (``results-factors-<seed>.csv``);
+    on seed 4242 these are the variants of the one-factor sweeps and are reused.
+
+    Args:
+        run_dir: The base run.
+        seeds: Seeds (each a paired comparison).
+        presets: Presets whose factors are taken one at a time.
+        progress: Progress callback.
+
+    Returns:
+        One row per seed and variant (``sweep`` = ``factors-<seed>``, ``preset``,
+        ``factor``; ``factor`` is empty for the ``default`` reference row).
+    """
+    labels: list[tuple[str, str]] = [(FACTOR_BASE, "")]
+    for name in presets:
+        labels += [(name, f) for f in factor_points(name)]
+    rows: list[dict[str, Any]] = []
+    for seed in seeds:
+        tag = f"factors-{seed}"
+        points = [(f"dem.seed={seed}", *(PRESETS[FACTOR_BASE] if not f
+                                         else factor_points(name)[f]))
+                  for name, f in labels]
+        ref = ",".join((f"dem.seed={seed}", *PRESETS[FACTOR_BASE]))
+        try:
+            table = run_study(run_dir, {}, reference=ref, points=points, tag=tag,
+                              progress=progress)
+        except Exception as exc:  # one failing seed must not hide the others
+            log.exception("factor study %s failed", tag)
+            rows.append({"sweep": tag, "error": f"{type(exc).__name__}: {exc}"})
+            continue
+        for (name, f), rec in zip(labels, table.to_dict(orient="records"), strict=True):
+            rows.append({"sweep": tag, "preset": name, "factor": f, "seed": seed,
+                         **{k: rec.get(k) for k in (*_SUMMARY_COLUMNS, "width_l2_both",
+                                                    "computed", "error")}})
+    return rows
+
+
 def pooled_l2(run_dir: Path, *, seeds: tuple[str, ...] = PRESET_SEEDS,
               ) -> dict[str, dict[str, float]]:
     """Relative L2 of each preset's seed-averaged width profile against the reference's.
@@ -631,12 +707,31 @@ def pooled_l2(run_dir: Path, *, seeds: tuple[str, ...] = PRESET_SEEDS,
         {preset: {bank: L2}} for ``left``, ``right`` and ``both``; empty when the
         reference is not finished on every seed.
     """
+    return pooled_compare(run_dir, {n: PRESETS[n] for n in PRESETS}, PRESET_REFERENCE,
+                          seeds=seeds)
+
+
+def pooled_compare(run_dir: Path, settings: dict[str, tuple[str, ...]], reference: str, *,
+                   seeds: tuple[str, ...] = PRESET_SEEDS) -> dict[str, dict[str, float]]:
+    """Relative L2 of seed-averaged width profiles against that of ``reference``.
+
+    Args:
+        run_dir: The base run whose ``study/`` holds the variants
+            (``dem.seed=<seed>`` followed by the setting's overrides).
+        settings: {name: overrides}; ``reference`` must be one of the names.
+        reference: The name compared against.
+        seeds: The seeds to average over; a setting not finished on every seed is
+            left out.
+
+    Returns:
+        {name: {bank: L2}}; empty when the reference is not finished on every seed.
+    """
     study_dir = run_dir / "study"
     means: dict[str, dict[str, Any]] = {}
-    for name in PRESETS:
+    for name, overrides in settings.items():
         profiles = []
         for seed in seeds:
-            vdir = study_dir / Variant((f"dem.seed={seed}", *PRESETS[name])).dirname
+            vdir = study_dir / Variant((f"dem.seed={seed}", *overrides)).dirname
             info = pipeline._read_json(vdir / "post" / pipeline.STAGE_FILE)
             if info is None or info.get("state") != "done":
                 break
@@ -647,7 +742,7 @@ def pooled_l2(run_dir: Path, *, seeds: tuple[str, ...] = PRESET_SEEDS,
                 for bank in _BANKS:
                     mean[bank] = np.mean([_per_metre(p, bank) for p in profiles], axis=0)
                 means[name] = mean
-    ref = means.get(PRESET_REFERENCE)
+    ref = means.get(reference)
     if ref is None:
         return {}
     edges_ref = np.asarray(ref["edges"], dtype=float)

@@ -13,11 +13,14 @@ import pytest
 from coupler import pipeline, study
 from coupler.config import CaseError, case_to_toml, load_case
 from coupler.study import (
+    FACTORS,
     PRESETS,
     Variant,
     _compare,
     _inherit_cost,
     _rel_l2,
+    factor_points,
+    factor_study,
     parse_vary,
     pooled_l2,
     preset_study,
@@ -203,6 +206,40 @@ def test_preset_summary_mean_and_sample_sd() -> None:
     assert got["fast"]["run_cpu_s_mean"] == 2.0 and math.isnan(got["fast"]["run_cpu_s_sd"])
     assert got["fast"]["width_l2_pooled_right"] == 0.5
     assert "width_l2_pooled_left" not in got["default"]
+
+
+def test_factor_points_change_one_factor_of_default_at_a_time() -> None:
+    default = dict(o.split("=", 1) for o in PRESETS["default"])
+    assert factor_points("default") == {}
+    for preset in ("fast", "reference"):
+        target = dict(o.split("=", 1) for o in PRESETS[preset])
+        for factor, overrides in factor_points(preset).items():
+            got = dict(o.split("=", 1) for o in overrides)
+            changed = {k for k in got if got[k] != default[k]}
+            assert changed == set(FACTORS[factor])
+            assert all(got[k] == target[k] for k in changed)
+    # fast keeps default's coupling interval; the reference changes all three factors.
+    assert set(factor_points("fast")) == {"dt", "youngs"}
+    assert set(factor_points("reference")) == {"dt", "youngs", "coupling"}
+
+
+def test_factor_study_compares_each_factor_with_default_on_its_seed(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    def fake_run(vdir: Path, **kw: object) -> dict[str, dict[str, object]]:
+        return {st: {"skipped": False, "wall_s": 1.0} for st in pipeline.STAGES}
+
+    monkeypatch.setattr(study.pipeline, "run", fake_run)
+    monkeypatch.setattr(study, "variant_metrics", _preset_metrics)
+    run = _case_only_run(tmp_path)
+    rows = factor_study(run, seeds=("11",), presets=("reference",))
+    assert [(r["preset"], r["factor"]) for r in rows] == [
+        ("default", ""), ("reference", "dt"), ("reference", "youngs"),
+        ("reference", "coupling")]
+    by = {r["factor"]: r for r in rows}
+    assert bool(by[""]["reference"]) and by[""]["width_l2_left"] == 0.0
+    # Only the coupling interval moves the fake profile: (2, 2) against default (2, 5).
+    assert by["dt"]["width_l2_left"] == 0.0 and by["youngs"]["width_l2_left"] == 0.0
+    assert by["coupling"]["width_l2_left"] == pytest.approx(3.0 / math.sqrt(4.0 + 25.0))
 
 
 def test_pooled_l2_compares_seed_averaged_profiles(tmp_path: Path) -> None:
