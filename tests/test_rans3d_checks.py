@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from coupler import gmsh_adapter, openfoam
+from coupler.config import Case
 from coupler.geometry import Centerline
 from coupler.hydraulics import uniform_flow
 from coupler.rans3d_checks import (
@@ -18,7 +19,7 @@ from coupler.rans3d_checks import (
     centerline_velocity,
     relative_differences,
 )
-from coupler.sampler import load_sampler, synthetic_field, write_field
+from coupler.sampler import FlowSampler, load_sampler, synthetic_field, write_field
 
 HAVE_SOLVERS = openfoam.available() and gmsh_adapter.GMSH_AVAILABLE
 needs_solvers = pytest.mark.skipif(
@@ -32,8 +33,11 @@ def _linear(s: np.ndarray, n: np.ndarray, z: np.ndarray) -> np.ndarray:
     return np.column_stack([A + B * z + C_S * s, E_N * n + F_S * s, 0.0 * s])
 
 
+Linear = tuple[Case, FlowSampler, float]
+
+
 @pytest.fixture()
-def linear_sampler(tmp_path: Path):
+def linear_sampler(tmp_path: Path) -> Linear:
     case = bench_case(0.01, 5, 6)
     depth = 0.024
     arrays = synthetic_field(case, _linear, lambda s, n, z: 0.0 * s, model="rans3d",
@@ -42,7 +46,7 @@ def linear_sampler(tmp_path: Path):
     return case, load_sampler(case, tmp_path), depth
 
 
-def test_centerline_velocity_is_the_field_at_the_height(linear_sampler) -> None:
+def test_centerline_velocity_is_the_field_at_the_height(linear_sampler: Linear) -> None:
     case, sampler, depth = linear_sampler
     cl = Centerline(case.channel)
     s = np.linspace(cl.meander_start, cl.meander_end, 57)
@@ -53,7 +57,7 @@ def test_centerline_velocity_is_the_field_at_the_height(linear_sampler) -> None:
     np.testing.assert_allclose(u[:, 1], F_S * s, rtol=1e-9, atol=1e-12)
 
 
-def test_centerline_velocity_below_the_first_cell_centre_is_held(linear_sampler) -> None:
+def test_centerline_velocity_below_the_first_cell_centre_is_held(linear_sampler: Linear) -> None:
     case, sampler, depth = linear_sampler
     cl = Centerline(case.channel)
     s = np.linspace(cl.meander_start, cl.meander_end, 11)
