@@ -5,18 +5,20 @@ The same grains in the same walls are run with the production LIGGGHTS input
 the feed switched off, so that every variant of a scene starts from the identical
 state.  Two scenes:
 
-* ``flowing``: the grains of a production run of the bench flume (the smoke case,
-  one wave, fed for :data:`FEED_RUN_S` s at :data:`FEED_RATE`), re-created at their
-  positions and velocities: a sparse layer travelling along the bed, every grain
-  touching it, as in the default run;
-* ``packed``: :data:`GRAINS` grains packed into the straight entry reach: a dense
-  pile where most grains touch only other grains.
+* ``flowing``: the grains of a production run of the default flume
+  (``cases/mishra2016.toml`` fed for :data:`FEED_RUN_S` s at :data:`FEED_RATE`),
+  re-created at their positions and velocities: a sparse layer travelling along
+  the bed, every grain touching it, in the default case's walls;
+* ``packed``: :data:`GRAINS` grains packed into the straight entry reach of a
+  one-wave smoke flume: a dense pile where most grains touch only other grains.
 
 Modes:
 
 * ``bare``: the drag fixes (``couple/cfd``, ``couple/cfd/force/implicit``) removed,
   one ``run`` call;
 * ``bare_chunked``: the same, in ``run`` calls of the coupling interval;
+* ``bare_recording``: the same, with the production impact sampling (``run`` calls
+  of ``K`` steps, :func:`coupler.dem.sample_impacts` after each);
 * ``drag_static``: the drag fixes on, ``uf`` and ``Ksl`` set once, one ``run`` call
   (what LIGGGHTS' implicit drag force itself costs);
 * ``drag``: the mapped drag, ``uf`` and ``Ksl`` refreshed from the flow sampler
@@ -26,9 +28,14 @@ Modes:
   every coupling interval.
 
 Ratios per scene: ``drag_overhead = drag / bare`` (issue target <= 1.3),
-``drag_force_only = drag_static / bare`` and
-``recording_cost = drag_recording / drag``, from wall times and (``_cpu``) from CPU
-times.  Each variant runs in its own child process
+``drag_overhead_recorded = drag_recording / bare_recording`` (what the drag adds to
+a production run, which is cut into ``run`` calls of ``K`` steps for the impact
+sampling anyway), ``drag_force_only = drag_static / bare``,
+``recording_cost = drag_recording / drag`` and ``chunking_cost = bare_chunked /
+bare``, from wall times and (``_cpu``) from CPU times.  Each ``run`` call costs
+LIGGGHTS more than its steps: on the default flume 30 % per step at 100-step calls
+and 50 % at 10-step calls, against one long run (its set-up rebuilds the mesh
+neighbour lists).  Each variant runs in its own child process
 (:func:`coupler.liggghts.run_in_child`), one after the other, in :data:`REPEATS`
 rounds; the fastest time of each mode is kept.
 """
@@ -52,15 +59,23 @@ from coupler.impacts import BedRefiner, ImpactDetector, bank_normals, read_stl
 
 __all__ = ["GRAINS", "MODES", "SCENES", "bench_dem"]
 
-BENCH_CASE = Path(__file__).resolve().parent.parent / "cases" / "smoke.toml"
-BENCH_OVERRIDES: tuple[str, ...] = ("meta.name=bench-dem", "channel.waves=1")
-FEED_RUN_S = 0.6
-FEED_RATE = 4e-6
+CASES = Path(__file__).resolve().parent.parent / "cases"
+FEED_RUN_S = 2.0
+FEED_RATE = 5.3e-7
+SCENE_RUNS: dict[str, tuple[Path, tuple[str, ...]]] = {
+    # The default flume, fed at 5 times the paper's rate for 2 s: about 250 grains.
+    "flowing": (CASES / "mishra2016.toml", (
+        "meta.name=bench-dem-flowing", f"dem.duration_s={FEED_RUN_S}",
+        f"dem.feed_rate_m2_s={FEED_RATE}", "dem.stats_interval_s=0.1",
+        f"dem.checkpoint_interval_s={FEED_RUN_S}")),
+    "packed": (CASES / "smoke.toml", ("meta.name=bench-dem-packed", "channel.waves=1")),
+}
+"""Case and overrides of each scene's flume."""
 GRAINS = 600
 SETTLE_STEPS = 1000
 MEASURE_STEPS = 30000
 REPEATS = 3
-MODES = ("bare", "bare_chunked", "drag_static", "drag", "drag_recording")
+MODES = ("bare", "bare_chunked", "bare_recording", "drag_static", "drag", "drag_recording")
 SCENES = ("flowing", "packed")
 
 
@@ -116,19 +131,18 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
                     drag.refresh(lmp)
         else:
             step = 0
-            assert drag is not None
             for _ in range(n // k):
                 lmp.run(k)
                 step += k
                 sampled += len(dem.sample_impacts(lmp, det, step * p["dt"], refiner=refiner))
-                if step % ck == 0:
+                if drag is not None and step % ck == 0:
                     drag.refresh(lmp)
         wall = time.perf_counter() - t0
         cpu = time.process_time() - cpu0
         if mode in ("bare", "drag_static"):
             steps = n
         else:
-            chunk = k if mode == "drag_recording" else ck
+            chunk = k if mode.endswith("_recording") else ck
             steps = (n // chunk) * chunk
         natoms1 = lmp.natoms()
     return {"mode": mode, "grains": 0.5 * (natoms0 + natoms1), "grains_start": natoms0,
@@ -136,13 +150,13 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
             "drag_refresh_s": drag.time_s if drag is not None else 0.0}
 
 
-def _base_run(workdir: Path) -> Path:
-    """The bench flume with its flow, and a short production DEM run for the flowing scene."""
-    run = workdir / "dem-bench-run"
-    pipeline.create_run(BENCH_CASE, run, overrides=(
-        *BENCH_OVERRIDES, f"dem.duration_s={FEED_RUN_S}", f"dem.feed_rate_m2_s={FEED_RATE}",
-        "dem.stats_interval_s=0.05", f"dem.checkpoint_interval_s={FEED_RUN_S}"))
-    pipeline.run(run, stages=("geometry", "flow", "dem"))
+def _scene_run(workdir: Path, scene: str) -> Path:
+    """The run a scene's grains live in: geometry and flow, plus a feed run for ``flowing``."""
+    spec = SCENE_RUNS[scene]
+    run = workdir / f"dem-bench-{scene}"
+    pipeline.create_run(spec[0], run, overrides=spec[1])
+    pipeline.run(run, stages=("geometry", "flow", "dem") if scene == "flowing"
+                 else ("geometry", "flow"))
     return run
 
 
@@ -152,29 +166,11 @@ def _last_snapshot(stats_csv: Path) -> list[list[float]]:
     return last[:, 2:8].tolist()
 
 
-def bench_dem(workdir: str | Path | None = None, *, grains: int = GRAINS,
-              measure_steps: int = MEASURE_STEPS, repeats: int = REPEATS,
-              scenes: tuple[str, ...] = SCENES) -> list[dict[str, Any]]:
-    """Time the DEM modes in each scene; one row per scene and mode, one ratio row per scene.
-
-    Args:
-        workdir: Where the bench run and the DEM set-up are kept (default a directory
-            under the system temporary directory; a second call reuses the run).
-        grains: Grains of the packed scene.
-        measure_steps: Timed steps per mode (after 1000 settling steps).
-        repeats: Rounds over all modes; each mode's fastest wall and CPU time is kept.
-        scenes: Which of :data:`SCENES` to run.
-
-    Returns:
-        Rows ``scene, mode, grains, steps, wall_s, cpu_s, particle_steps_per_s,
-        us_per_grain_step`` and per scene a ``ratios`` row with ``drag_overhead``,
-        ``recording_cost`` and their CPU-time versions.
-    """
-    root = Path(workdir) if workdir is not None else (
-        Path(tempfile.gettempdir()) / "coupler-bench")
-    run = _base_run(root)
+def _scene_payload(root: Path, scene: str, grains: int, measure_steps: int
+                   ) -> dict[str, Any]:
+    run = _scene_run(root, scene)
     case = load_case(run / "case.toml")
-    out = root / "dem-bench"
+    out = root / f"dem-bench-{scene}-timing"
     out.mkdir(parents=True, exist_ok=True)
     plan = dem.prepare_stage(case, run, out, resume=False)
     ch, d = case.channel, case.grain.diameter_m
@@ -185,8 +181,7 @@ def bench_dem(workdir: str | Path | None = None, *, grains: int = GRAINS,
     depth_top = min(plan["lid_height_m"], float(case.channel.bank_height_m))
     z0 = -ch.slope * x0 + gap
     z1 = -ch.slope * x1 + depth_top - gap
-    k = plan["sample_steps"]
-    base = {
+    return {
         **{key: plan[key] for key in ("case", "out_dir", "flow_dir", "first_input",
                                       "drag_factor", "sample_steps", "coupling_steps",
                                       "stl", "dt", "g_eff", "fine_bed", "cells_across")},
@@ -195,12 +190,35 @@ def bench_dem(workdir: str | Path | None = None, *, grains: int = GRAINS,
         "pack_box": (x0, x1, -0.5 * ch.width_m + gap, 0.5 * ch.width_m - gap, z0, z1),
         "settle_steps": SETTLE_STEPS,
         "measure_steps": plan["coupling_steps"] * max(1, measure_steps // plan["coupling_steps"]),
+        "atoms": (_last_snapshot(run / "dem" / "stats.csv") if scene == "flowing" else None),
     }
-    flowing = _last_snapshot(run / "dem" / "stats.csv")
+
+
+def bench_dem(workdir: str | Path | None = None, *, grains: int = GRAINS,
+              measure_steps: int = MEASURE_STEPS, repeats: int = REPEATS,
+              scenes: tuple[str, ...] = SCENES) -> list[dict[str, Any]]:
+    """Time the DEM modes in each scene; one row per scene and mode, one ratio row per scene.
+
+    Args:
+        workdir: Where the bench runs and the DEM set-ups are kept (default a directory
+            under the system temporary directory; a second call reuses the runs).
+        grains: Grains of the packed scene.
+        measure_steps: Timed steps per mode (after 1000 settling steps).
+        repeats: Rounds over all modes; each mode's fastest wall and CPU time is kept.
+        scenes: Which of :data:`SCENES` to run.
+
+    Returns:
+        Rows ``scene, mode, grains, steps, wall_s, cpu_s, particle_steps_per_s,
+        us_per_grain_step`` and per scene a ``ratios`` row with ``drag_overhead``,
+        ``drag_overhead_recorded``, ``recording_cost`` and their CPU-time versions.
+    """
+    root = Path(workdir) if workdir is not None else (
+        Path(tempfile.gettempdir()) / "coupler-bench")
     rows: list[dict[str, Any]] = []
     for scene in scenes:
-        payload = {**base, "atoms": flowing if scene == "flowing" else None}
-        rows.extend(_time_modes(payload, out, scene, max(1, repeats), k, plan["coupling_steps"]))
+        payload = _scene_payload(root, scene, grains, measure_steps)
+        rows.extend(_time_modes(payload, Path(payload["out_dir"]), scene, max(1, repeats),
+                                payload["sample_steps"], payload["coupling_steps"]))
     rows.append({"scene": "all", "mode": "cpu", "cpu_children_s": _children_cpu()})
     return rows
 
@@ -240,12 +258,15 @@ def _time_modes(payload: dict[str, Any], out: Path, scene: str, repeats: int, k:
     rows.append({
         "scene": scene, "mode": "ratios",
         "drag_overhead": wall["drag"] / wall["bare"],
+        "drag_overhead_recorded": wall["drag_recording"] / wall["bare_recording"],
+        "chunking_cost": wall["bare_chunked"] / wall["bare"],
         "drag_overhead_same_chunks": wall["drag"] / wall["bare_chunked"],
         "drag_force_only": wall["drag_static"] / wall["bare"],
         "recording_cost": wall["drag_recording"] / wall["drag"],
         "production_over_bare": wall["drag_recording"] / wall["bare"],
         # CPU-time ratios: what the ratios are worth on a machine shared with other jobs.
         "drag_overhead_cpu": cpu["drag"] / cpu["bare"],
+        "drag_overhead_recorded_cpu": cpu["drag_recording"] / cpu["bare_recording"],
         "recording_cost_cpu": cpu["drag_recording"] / cpu["drag"],
     })
     return rows
