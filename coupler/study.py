@@ -18,7 +18,14 @@ average are recorded next to them; ``ran`` lists the stages this call ran.
 
 :func:`standard_study` is the study ``python -m coupler.bench study`` runs: a
 one-wave version of the smoke flume (see :data:`STUDY_OVERRIDES`) swept one factor
-at a time around a common base.
+at a time around a common base (:data:`SWEEPS`, including a same-seed noise floor),
+then the :data:`PRESETS` with all their settings together against the reference
+preset on several seeds (:func:`preset_study`, :func:`pooled_l2`) and each preset's
+factors one at a time (:func:`factor_study`).
+
+Width profiles are compared per bank as functions of ``s``; the extensive eq-30
+(``paper``) width is divided by the bin length first, so that profiles of different
+``erosion.bin_m`` compare (:func:`_per_metre`).
 """
 
 from __future__ import annotations
