@@ -487,8 +487,16 @@ def case_to_toml(case: Case) -> str:
     return "\n".join(lines) + "\n"
 
 
+STAGE_CODE_VERSIONS: dict[str, int] = {"dem": 2}
+"""Raised when a stage's code gives different results for the same inputs, so that
+finished stages of older code count as stale (dem 2: seed windows, coarse bed)."""
+
+
 def stage_hash(case: Case, stage: str, upstream: Iterable[str] = ()) -> str:
     """SHA-256 of exactly the inputs a stage reads, plus its upstream stages' hashes."""
-    blob = json.dumps({"stage": stage, "inputs": stage_inputs(case, stage),
-                       "upstream": list(upstream)}, sort_keys=True)
+    doc: dict[str, Any] = {"stage": stage, "inputs": stage_inputs(case, stage),
+                           "upstream": list(upstream)}
+    if stage in STAGE_CODE_VERSIONS:
+        doc["code"] = STAGE_CODE_VERSIONS[stage]
+    blob = json.dumps(doc, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()

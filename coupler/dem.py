@@ -136,11 +136,21 @@ def _next_prime(n: int) -> int:
     return n
 
 
+_SEED_WINDOW = 400
+"""Longer than every gap between primes below 2**31 (the largest is 292)."""
+_SEED_PERIOD = 1_700_000
+
+
 def _seeds(seed: int) -> tuple[int, int, int]:
-    """Three distinct primes > 10000 derived from the case seed (LIGGGHTS rule)."""
-    a = _next_prime(10007 + (seed % 1_000_000_000))
-    b = _next_prime(a + 1)
-    c = _next_prime(b + 1)
+    """Three distinct primes > 10000 from the case seed (LIGGGHTS wants primes).
+
+    Each seed owns three windows of :data:`_SEED_WINDOW` numbers, and each window
+    holds a prime, so different seeds give different primes (seeds that differ by
+    a multiple of :data:`_SEED_PERIOD` share them).  Taking the next prime after
+    ``10007 + seed`` instead made neighbouring seeds identical runs.
+    """
+    base = 10007 + 3 * _SEED_WINDOW * (seed % _SEED_PERIOD)
+    a, b, c = (_next_prime(base + k * _SEED_WINDOW) for k in range(3))
     return a, b, c
 
 

@@ -118,9 +118,13 @@ def test_bed_refiner_finds_the_geometry_triangle_under_a_point(tmp_path: Path) -
 def test_seeds_are_distinct_primes_above_10000() -> None:
     for seed in (1, 4242, 2**31 - 1):
         a, b, c = dem._seeds(seed)
-        assert 10000 < a < b < c
+        assert 10000 < a < b < c < 2**31
         for p in (a, b, c):
             assert all(p % k for k in range(2, math.isqrt(p) + 1))
+    # Neighbouring seeds are different runs (they once shared their primes).
+    triples = [dem._seeds(seed) for seed in range(4230, 4260)]
+    assert len({t for t in triples}) == len(triples)
+    assert len({p for t in triples for p in t}) == 3 * len(triples)
 
 
 def test_large_time_step_is_refused_with_the_bound(tmp_path: Path) -> None:
