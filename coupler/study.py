@@ -535,8 +535,9 @@ all four stages of the base run."""
 PRESETS: dict[str, tuple[str, ...]] = {
     "fast": ("dem.dt_over_contact_time=0.1", "dem.impact_sample_steps=3",
              "dem.grain_youngs_modulus_pa=5e6", "dem.coupling_interval_steps=100"),
+    # cases/mishra2016.toml; docs/BENCHMARKS.md also has the 1e7 Pa setting it replaced.
     "default": ("dem.dt_over_contact_time=0.0333333333", "dem.impact_sample_steps=10",
-                "dem.grain_youngs_modulus_pa=1e7", "dem.coupling_interval_steps=100"),
+                "dem.grain_youngs_modulus_pa=5e6", "dem.coupling_interval_steps=100"),
     "reference": ("dem.dt_over_contact_time=0.0166666667", "dem.impact_sample_steps=20",
                   "dem.grain_youngs_modulus_pa=5e8", "dem.coupling_interval_steps=25"),
 }

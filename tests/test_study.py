@@ -218,8 +218,9 @@ def test_factor_points_change_one_factor_of_default_at_a_time() -> None:
             changed = {k for k in got if got[k] != default[k]}
             assert changed == set(FACTORS[factor])
             assert all(got[k] == target[k] for k in changed)
-    # fast keeps default's coupling interval; the reference changes all three factors.
-    assert set(factor_points("fast")) == {"dt", "youngs"}
+    # fast differs from default in dt only (both 5e6 Pa, coupling 100); the
+    # reference changes all three factors.
+    assert set(factor_points("fast")) == {"dt"}
     assert set(factor_points("reference")) == {"dt", "youngs", "coupling"}
 
 
