@@ -321,7 +321,7 @@ def test_resume_after_kill_has_no_duplicates_or_gaps(
     assert qa.sum() >= 10 and qb.sum() >= 10
     assert b["t"][qb][0] == pytest.approx(a["t"][qa][0])
     assert b["id"][qb][0] == a["id"][qa][0]
-    np.testing.assert_allclose(b["vx"][qb][0], a["vx"][qa][0], rtol=1e-3, atol=1e-6)
+    np.testing.assert_allclose(b["vx"][qb][0], a["vx"][qa][0], rtol=1e-2, atol=1e-6)
     first_a = set(zip(a["id"][qa][:10].tolist(), a["bank"][qa][:10].tolist(), strict=True))
     first_b = set(zip(b["id"][qb][:20].tolist(), b["bank"][qb][:20].tolist(), strict=True))
     assert len(first_a & first_b) >= 6

@@ -143,7 +143,10 @@ def pair(tmp_path_factory: pytest.TempPathFactory) -> tuple[Case, Path, dict[int
         pytest.skip("LIGGGHTS library, mpirun or mpi4py missing")
     from test_dem import make_run, small_case
 
-    case = small_case(f"dem.duration_s={DURATION}")
+    # The meshed bed: with the coarse one (whose quads straddle the rank cut in the
+    # bends) one bed contact in ~1600 was classified differently by the 2 cm/s filter
+    # on two ranks (bank impacts identical); test_coarse_bed_np2_agrees_with_np1 below.
+    case = small_case(f"dem.duration_s={DURATION}", "dem.bed_mesh=geometry")
     run = make_run(case, tmp_path_factory.mktemp("mpi") / "run")
     out = {n: dem.run_dem(case, run, run / f"dem{n}", nprocs=n) for n in (1, 2)}
     return case, run, out
@@ -172,6 +175,27 @@ def test_np2_impact_table_is_identical_to_np1(
     # What "statistically equivalent" would compare; identical here.
     for col in ("speed", "alpha"):
         assert b[col].mean() == pytest.approx(a[col].mean(), rel=0.03)
+
+
+@pytest.mark.liggghts
+@needs_mpi
+@needs_liggghts
+def test_coarse_bed_np2_agrees_with_np1(tmp_path: Path) -> None:
+    from test_dem import make_run, small_case
+
+    case = small_case(f"dem.duration_s={DURATION}", "dem.bed_mesh=coarse")
+    run = make_run(case, tmp_path / "run")
+    s = {n: dem.run_dem(case, run, run / f"dem{n}", nprocs=n) for n in (1, 2)}
+    a, b = _table(case, run / "dem1"), _table(case, run / "dem2")
+    for bank in ("left", "right"):
+        assert s[2]["impacts"][bank] == s[1]["impacts"][bank]
+        ka = a[a["bank"] == bank][["t", "id", "tri", "vx", "vy", "vz"]].reset_index(drop=True)
+        kb = b[b["bank"] == bank][["t", "id", "tri", "vx", "vy", "vz"]].reset_index(drop=True)
+        pd.testing.assert_frame_equal(ka, kb, check_exact=True)
+    bed1, bed2 = s[1]["impacts"]["bed"], s[2]["impacts"]["bed"]
+    assert abs(bed2 - bed1) <= max(1, 0.01 * bed1)
+    assert s[2]["inserted_count"] == s[1]["inserted_count"]
+    assert s[2]["inserted_count"] == s[2]["present_count"] + s[2]["removed_count"]
 
 
 @pytest.mark.liggghts
