@@ -39,6 +39,7 @@ __all__ = [
     "RunLockedError",
     "StageStatus",
     "create_run",
+    "read_json",
     "run",
     "status",
 ]
@@ -69,7 +70,8 @@ class StageStatus:
     wall_s: float | None = None
 
 
-def _read_json(path: Path) -> dict[str, Any] | None:
+def read_json(path: Path) -> dict[str, Any] | None:
+    """A stage record or summary of a run directory; ``None`` if missing or half-written."""
     try:
         return json.loads(path.read_text())
     except (FileNotFoundError, json.JSONDecodeError):
@@ -102,7 +104,7 @@ def stage_keys(case: Case, run_dir: Path | None = None) -> dict[str, str]:
     for st in STAGES:
         ups = []
         for u in UPSTREAM[st]:
-            info = _read_json(run_dir / u / STAGE_FILE) if run_dir is not None else None
+            info = read_json(run_dir / u / STAGE_FILE) if run_dir is not None else None
             if info is not None and info.get("key") == keys[u] and "output_id" in info:
                 ups.append(info["output_id"])
             else:
@@ -221,19 +223,19 @@ def _run_stages(
         if st not in stages:
             continue
         for up in UPSTREAM[st]:
-            info = _read_json(run_dir / up / STAGE_FILE)
+            info = read_json(run_dir / up / STAGE_FILE)
             if info is None or info.get("key") != keys[up]:
                 raise RunError(f"stage {st} needs {up}, which is not done; "
                                f"run `coupler run {run_dir} --stage {up}` (or all)")
         final = run_dir / st
-        info = _read_json(final / STAGE_FILE)
+        info = read_json(final / STAGE_FILE)
         if info is not None and info.get("key") == keys[st] and st not in force:
             log.info("stage %s is up to date", st)
             results[st] = {"skipped": True, "wall_s": 0.0}
             progress(Progress(st, 1, 1, message="up to date"))
             continue
         partial = run_dir / f"{st}.partial"
-        pinfo = _read_json(partial / STAGE_FILE)
+        pinfo = read_json(partial / STAGE_FILE)
         keep = resume and pinfo is not None and pinfo.get("key") == keys[st]
         if partial.exists() and not keep:
             shutil.rmtree(partial)
@@ -291,7 +293,7 @@ def run(
     with run_lock(run_dir):
         results = _run_stages(case, run_dir, stages, force=force, resume=resume,
                               nprocs=nprocs, progress=progress or null_progress)
-        prov = _read_json(run_dir / "provenance.json") or {}
+        prov = read_json(run_dir / "provenance.json") or {}
         prov["stage_keys"] = stage_keys(case, run_dir)
         _write_json(run_dir / "provenance.json", prov)
     return results
@@ -315,8 +317,8 @@ def status(run_dir: str | Path) -> list[StageStatus]:
     locked = _is_locked(run_dir)
     out: list[StageStatus] = []
     for st in STAGES:
-        info = _read_json(run_dir / st / STAGE_FILE)
-        pinfo = _read_json(run_dir / f"{st}.partial" / STAGE_FILE)
+        info = read_json(run_dir / st / STAGE_FILE)
+        pinfo = read_json(run_dir / f"{st}.partial" / STAGE_FILE)
         if pinfo is not None and pinfo.get("state") == "running" and locked:
             out.append(StageStatus(st, "running"))
         elif pinfo is not None and pinfo.get("state") == "failed":

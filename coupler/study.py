@@ -165,11 +165,11 @@ def _reuse_stages(target: Path, pool: list[Path]) -> list[str]:
     case = pipeline.load_run_case(target)
     for st in pipeline.STAGES:
         key = pipeline.stage_keys(case, target)[st]
-        mine = pipeline._read_json(target / st / pipeline.STAGE_FILE)
+        mine = pipeline.read_json(target / st / pipeline.STAGE_FILE)
         if mine is not None and mine.get("key") == key:
             continue
         for other in pool:
-            info = pipeline._read_json(other / st / pipeline.STAGE_FILE)
+            info = pipeline.read_json(other / st / pipeline.STAGE_FILE)
             if other != target and info is not None and info.get("key") == key:
                 shutil.rmtree(target / st, ignore_errors=True)
                 shutil.copytree(other / st, target / st, symlinks=True)
@@ -187,7 +187,7 @@ def _inherit_cost(target: Path, source: Path, stage: str) -> None:
     The DEM is nearly all of a variant's cost; a variant that copied it would
     otherwise record the few milliseconds of the copy as its cost.
     """
-    rec = pipeline._read_json(source / _RUN_RECORD)
+    rec = pipeline.read_json(source / _RUN_RECORD)
     if (stage == "dem" and rec is not None and "dem" in str(rec.get("computed", "")).split("+")
             and not (target / _RUN_RECORD).exists()):
         pipeline._write_json(target / _RUN_RECORD, {**rec, "cost_from": source.name})
@@ -197,9 +197,9 @@ def variant_metrics(run_dir: Path) -> dict[str, Any]:
     """Numbers a study compares: wall time per stage, impacts, width profiles."""
     out: dict[str, Any] = {}
     for st in pipeline.STAGES:
-        info = pipeline._read_json(run_dir / st / pipeline.STAGE_FILE) or {}
+        info = pipeline.read_json(run_dir / st / pipeline.STAGE_FILE) or {}
         out[f"wall_{st}_s"] = float(info.get("wall_s", math.nan))
-    dem = pipeline._read_json(run_dir / "dem" / "summary.json") or {}
+    dem = pipeline.read_json(run_dir / "dem" / "summary.json") or {}
     out["dem_steps"] = dem.get("steps", math.nan)
     out["dem_dt_s"] = dem.get("dt_s", math.nan)
     out["dem_inserted"] = dem.get("inserted_count", math.nan)
@@ -402,7 +402,7 @@ def run_study(
         record = {"run_wall_s": wall, "run_cpu_s": cpu, "load_1min": load,
                   "computed": "+".join(ran)}
         # A rerun that computed nothing keeps the cost measured when it did.
-        old = pipeline._read_json(vdir / _RUN_RECORD)
+        old = pipeline.read_json(vdir / _RUN_RECORD)
         if ran or old is None:
             pipeline._write_json(vdir / _RUN_RECORD, record)
         else:
@@ -740,7 +740,7 @@ def pooled_compare(run_dir: Path, settings: dict[str, tuple[str, ...]], referenc
         profiles = []
         for seed in seeds:
             vdir = study_dir / Variant((f"dem.seed={seed}", *overrides)).dirname
-            info = pipeline._read_json(vdir / "post" / pipeline.STAGE_FILE)
+            info = pipeline.read_json(vdir / "post" / pipeline.STAGE_FILE)
             if info is None or info.get("state") != "done":
                 break
             profiles.append(_width_profile(vdir))
