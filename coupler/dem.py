@@ -60,10 +60,9 @@ so each rank takes its wall-contact row count from a per-rank ``dump local``
 (``in.mpi``), checked against the global count on every drag-refresh step.
 Grains that change rank take their previous contacts and velocities along
 (one allgather per sample, :class:`coupler.impacts.ImpactDetector`), and the
-impact table of np = 2 is identical to np = 1 on the test flume with the meshed
-bed; with the coarse bed (whose quads straddle the rank cut in the bends) the bank
-impacts are identical and one bed contact in about 1600 was classified
-differently by the 2 cm/s bed filter (``tests/test_dem_mpi.py``).  Counts in
+impact table of np = 2 is identical to np = 1 on the test flume
+(``tests/test_dem_mpi.py``; a grain touching two triangles is recorded with the
+deepest, not with whichever row the rank lists first).  Counts in
 ``summary.json`` are reduced over the ranks and written by rank 0.  A checkpoint
 holds one global restart file and the merged detector state of all ranks plus
 every rank's file sizes, so a run resumes on any number of ranks (files of ranks

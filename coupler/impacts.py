@@ -210,7 +210,18 @@ class ImpactDetector:
         """
         rid = rows[:, _C_ID].astype(np.int64)
         mesh = rows[:, _C_MESH].astype(np.int64)
-        ukeys, first = np.unique(rid * _MESH_SLOTS + mesh, return_index=True)
+        keys = rid * _MESH_SLOTS + mesh
+        # A grain touching several triangles of one mesh (an edge, a fold) is one
+        # contact: the deepest row stands for it (then the lowest triangle), whatever
+        # order LIGGGHTS lists them in, which differs between MPI decompositions.
+        off = rows[:, _C_CENTRE] - rows[:, _C_POINT]
+        depth = -np.einsum("ij,ij->i", off, off)
+        order = np.lexsort((rows[:, _C_TRI], -depth, keys))
+        sk = keys[order]
+        lead = np.ones(len(sk), dtype=bool)
+        lead[1:] = sk[1:] != sk[:-1]
+        first = order[lead]
+        ukeys = sk[lead]
         is_new = ~_isin_sorted(ukeys, self._prev_keys)
         look_ids, look_v = self.prev_ids, self.prev_v
         if comm is not None and comm.Get_size() > 1:

@@ -78,6 +78,25 @@ def test_two_triangles_at_once_count_once_and_lid_is_ignored() -> None:
     assert len(batch) == 1 and batch.mesh[0] == 1
 
 
+def test_a_contact_on_two_triangles_is_the_deepest_whatever_the_row_order() -> None:
+    # A grain on a fold between two bed triangles with different normals: the row
+    # nearer the centre (larger overlap) stands for the contact, in any row order
+    # (LIGGGHTS lists them differently under MPI).
+    normals = {0: np.array([[0.0, 0.0, 1.0], [0.0, 0.6, 0.8]])}
+    v = np.array([[0.4, -0.3, -0.05]])
+    shallow = _row(1, 0, 1, (0.0, 0.0, 0.0), (0.0, 0.0, 0.99 * R), (0.4, -0.3, -0.05))
+    deep = _row(1, 0, 0, (0.0, 0.0, 0.0), (0.0, 0.0, 0.97 * R), (0.4, -0.3, -0.05))
+    picked = []
+    for rows in (np.array([shallow, deep]), np.array([deep, shallow])):
+        det = ImpactDetector(normals=normals, recorded={0: "bed"}, radius=R, bed_mesh=0,
+                             bed_min_normal_speed=0.0)
+        det.update(0.0, np.zeros((0, CONTACT_COLUMNS)), np.array([1]), v)
+        batch = det.update(1e-4, rows, np.array([1]), v)
+        assert len(batch) == 1
+        picked.append((int(batch.tri[0]), tuple(batch.normal[0])))
+    assert picked[0] == picked[1] == (0, (0.0, 0.0, 1.0))
+
+
 def test_slow_bed_contacts_are_filtered_but_tracked() -> None:
     det = _detector()
     ids = np.array([1, 2])
