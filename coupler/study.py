@@ -548,6 +548,20 @@ PRESET_SEEDS: tuple[str, ...] = ("4242", "4243", "4342")
 whose LIGGGHTS insertion primes differ, see the ``seed`` sweep)."""
 
 
+def _guarded_study(rows: list[dict[str, Any]], run_dir: Path, vary: dict[str, list[str]],
+                   *, tag: str, **kwargs: Any) -> pd.DataFrame | None:
+    """:func:`run_study`, or ``None`` with an error row appended to ``rows``.
+
+    One failing sweep or seed of the standard study must not hide the others.
+    """
+    try:
+        return run_study(run_dir, vary, tag=tag, **kwargs)
+    except Exception as exc:
+        log.exception("study %s failed", tag)
+        rows.append({"sweep": tag, "error": f"{type(exc).__name__}: {exc}"})
+        return None
+
+
 def standard_study(
     workdir: str | Path | None = None, *, only: tuple[str, ...] | None = None,
     progress: ProgressCallback | None = None,
@@ -579,12 +593,9 @@ def standard_study(
         ref = f"{sw.key}={sw.reference}" if sw.reference is not None else None
         points = ([(f"{sw.key}={v}", p) for v, p in zip(sw.values, sw.paired, strict=True)]
                   if sw.paired else None)
-        try:
-            table = run_study(run, {sw.key: list(sw.values)}, reference=ref,
-                              progress=progress, extra=sw.extra, tag=sw.tag, points=points)
-        except Exception as exc:  # one failing sweep must not hide the others
-            log.exception("sweep %s failed", sw.tag)
-            rows.append({"sweep": sw.tag, "error": f"{type(exc).__name__}: {exc}"})
+        table = _guarded_study(rows, run, {sw.key: list(sw.values)}, reference=ref,
+                               progress=progress, extra=sw.extra, tag=sw.tag, points=points)
+        if table is None:
             continue
         for rec in table.to_dict(orient="records"):
             rows.append({"sweep": sw.tag, **{k: rec.get(k) for k in _SUMMARY_COLUMNS}})
@@ -616,12 +627,9 @@ def preset_study(run_dir: Path, *, seeds: tuple[str, ...] = PRESET_SEEDS,
         tag = f"presets-{seed}"
         points = [(f"dem.seed={seed}", *PRESETS[n]) for n in names]
         ref = ",".join((f"dem.seed={seed}", *PRESETS[PRESET_REFERENCE]))
-        try:
-            table = run_study(run_dir, {}, reference=ref, points=points, tag=tag,
-                              progress=progress)
-        except Exception as exc:  # one failing seed must not hide the others
-            log.exception("preset study %s failed", tag)
-            rows.append({"sweep": tag, "error": f"{type(exc).__name__}: {exc}"})
+        table = _guarded_study(rows, run_dir, {}, reference=ref, points=points, tag=tag,
+                               progress=progress)
+        if table is None:
             continue
         for name, rec in zip(names, table.to_dict(orient="records"), strict=True):
             rows.append({"sweep": tag, "preset": name, "seed": seed,
@@ -685,12 +693,9 @@ def factor_study(run_dir: Path, *, seeds: tuple[str, ...] = PRESET_SEEDS,
                                          else factor_points(name)[f]))
                   for name, f in labels]
         ref = ",".join((f"dem.seed={seed}", *PRESETS[FACTOR_BASE]))
-        try:
-            table = run_study(run_dir, {}, reference=ref, points=points, tag=tag,
-                              progress=progress)
-        except Exception as exc:  # one failing seed must not hide the others
-            log.exception("factor study %s failed", tag)
-            rows.append({"sweep": tag, "error": f"{type(exc).__name__}: {exc}"})
+        table = _guarded_study(rows, run_dir, {}, reference=ref, points=points, tag=tag,
+                               progress=progress)
+        if table is None:
             continue
         for (name, f), rec in zip(labels, table.to_dict(orient="records"), strict=True):
             rows.append({"sweep": tag, "preset": name, "factor": f, "seed": seed,

@@ -225,13 +225,8 @@ def test_factor_points_change_one_factor_of_default_at_a_time() -> None:
 
 
 def test_factor_study_compares_each_factor_with_default_on_its_seed(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    def fake_run(vdir: Path, **kw: object) -> dict[str, dict[str, object]]:
-        return {st: {"skipped": False, "wall_s": 1.0} for st in pipeline.STAGES}
-
-    monkeypatch.setattr(study.pipeline, "run", fake_run)
-    monkeypatch.setattr(study, "variant_metrics", _preset_metrics)
-    run = _case_only_run(tmp_path)
+        preset_run: Path) -> None:
+    run = preset_run
     rows = factor_study(run, seeds=("11",), presets=("reference",))
     assert [(r["preset"], r["factor"]) for r in rows] == [
         ("default", ""), ("reference", "dt"), ("reference", "youngs"),
@@ -280,14 +275,20 @@ def _preset_metrics(run_dir: Path) -> dict[str, object]:
             "mean_impact_angle_deg": 1.0, "width_profiles": json.dumps(prof)}
 
 
-def test_preset_study_pairs_every_preset_with_the_reference_on_its_seed(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.fixture()
+def preset_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A case-only run whose stages "run" instantly and report :func:`_preset_metrics`."""
     def fake_run(vdir: Path, **kw: object) -> dict[str, dict[str, object]]:
         return {st: {"skipped": False, "wall_s": 1.0} for st in pipeline.STAGES}
 
     monkeypatch.setattr(study.pipeline, "run", fake_run)
     monkeypatch.setattr(study, "variant_metrics", _preset_metrics)
-    run = _case_only_run(tmp_path)
+    return _case_only_run(tmp_path)
+
+
+def test_preset_study_pairs_every_preset_with_the_reference_on_its_seed(
+        preset_run: Path) -> None:
+    run = preset_run
     rows = preset_study(run, seeds=("11", "12"))
     assert [(r["seed"], r["preset"]) for r in rows] == [
         (s, n) for s in ("11", "12") for n in PRESETS]
