@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -279,12 +280,12 @@ class _KillError(Exception):
     pass
 
 
-@pytest.mark.liggghts
-@needs_liggghts
-def test_resume_after_kill_has_no_duplicates_or_gaps(
-        baseline: tuple[Case, Path, dict[str, Any]], tmp_path: Path,
-        monkeypatch: pytest.MonkeyPatch) -> None:
-    case, base_run, base = baseline
+def kill_and_resume(case: Case, base_run: Path, tmp_path: Path,
+                    monkeypatch: pytest.MonkeyPatch, *, nprocs: int = 1,
+                    resume_np: int = 1) -> tuple[Path, dict[str, Any], float]:
+    """Run the DEM on ``base_run``'s geometry and flow, kill it after its first
+    checkpoint, resume it; returns the stage directory, the summary and the
+    checkpoint's time."""
     monkeypatch.setattr(dem, "_PROGRESS_EVERY_S", 0.2)
     run = tmp_path / "run"
     shutil.copytree(base_run / "geometry", run / "geometry")
@@ -296,37 +297,55 @@ def test_resume_after_kill_has_no_duplicates_or_gaps(
             raise _KillError
 
     with pytest.raises(_KillError):
-        dem.run_dem(case, run, out, progress=killer)
-    states = sorted((out / "restart").glob("state.*.npz"))
-    assert states, "no checkpoint written before the kill"
-    summary = dem.run_dem(case, run, out, resume=True)
+        dem.run_dem(case, run, out, nprocs=nprocs, progress=killer)
+    assert sorted((out / "restart").glob("state.*.npz")), "no checkpoint before the kill"
+    summary = dem.run_dem(case, run, out, resume=True, nprocs=resume_np)
     assert summary["resumed_from"] is not None
-    step_ckpt = int(Path(summary["resumed_from"]).name.split(".")[1])
-    t_ckpt = step_ckpt * summary["dt_s"]
+    t_ckpt = int(Path(summary["resumed_from"]).name.split(".")[1]) * summary["dt_s"]
+    return out, summary, t_ckpt
 
-    a = read_impacts(base_run / "dem" / "impacts.csv")
-    b = read_impacts(out / "impacts.csv")
+
+def assert_record_continues(a: Mapping[str, np.ndarray], b: Mapping[str, np.ndarray],
+                            t_ckpt: float) -> tuple[np.ndarray, np.ndarray]:
+    """The resumed record ``b`` against the uninterrupted ``a`` (columns as arrays).
+
+    No duplicate rows; up to the checkpoint the same rows; after it no gap: the
+    first impact is the uninterrupted run's, and most of the next ones.  Not all:
+    LIGGGHTS restarts the feed's random generator and the grains in the flume
+    drift apart from the uninterrupted run (about a micrometre in 0.02 s).
+
+    Returns:
+        The masks of the rows after the checkpoint in ``a`` and ``b``.
+    """
     keys = list(zip(b["t"], b["id"], b["bank"], b["tri"], strict=True))
     assert len(keys) == len(set(keys)), "duplicate impact rows after resume"
-    assert np.all(np.diff(b["t"]) >= 0)
-    # Up to the checkpoint the record is the uninterrupted run's, row for row.
     pa, pb = a["t"] <= t_ckpt, b["t"] <= t_ckpt
     for col in ("t", "id", "tri", "vx", "vy", "vz"):
         np.testing.assert_array_equal(a[col][pa], b[col][pb])
-    # After it, the record continues without a gap: the first impact after the
-    # checkpoint is the uninterrupted run's, and most of the next ones.  Not all:
-    # the resumed run's set-up evaluates the contact forces once more, so grains in
-    # contact at the checkpoint drift apart by round-off and then chaotically.
     qa, qb = a["t"] > t_ckpt, b["t"] > t_ckpt
     n = int(min(10, qa.sum(), qb.sum()))
     assert n >= 1
     assert b["t"][qb][0] == pytest.approx(a["t"][qa][0])
     assert b["id"][qb][0] == a["id"][qa][0]
-    np.testing.assert_allclose(b["vx"][qb][0], a["vx"][qa][0], rtol=1e-2, atol=1e-6)
     first_a = set(zip(a["id"][qa][:n].tolist(), a["bank"][qa][:n].tolist(), strict=True))
     first_b = set(zip(b["id"][qb][:2 * n].tolist(), b["bank"][qb][:2 * n].tolist(), strict=True))
     assert len(first_a & first_b) >= 0.6 * len(first_a)
     assert 0.7 < qb.sum() / qa.sum() < 1.3
+    return qa, qb
+
+
+@pytest.mark.liggghts
+@needs_liggghts
+def test_resume_after_kill_has_no_duplicates_or_gaps(
+        baseline: tuple[Case, Path, dict[str, Any]], tmp_path: Path,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    case, base_run, base = baseline
+    out, summary, t_ckpt = kill_and_resume(case, base_run, tmp_path, monkeypatch)
+    a = read_impacts(base_run / "dem" / "impacts.csv")
+    b = read_impacts(out / "impacts.csv")
+    assert np.all(np.diff(b["t"]) >= 0)
+    qa, qb = assert_record_continues(a, b, t_ckpt)
+    np.testing.assert_allclose(b["vx"][qb][0], a["vx"][qa][0], rtol=1e-2, atol=1e-6)
     # Stats snapshots: the same times, each once.
     sa = np.loadtxt(base_run / "dem" / "stats.csv", delimiter=",", skiprows=1)
     sb = np.loadtxt(out / "stats.csv", delimiter=",", skiprows=1)

@@ -10,7 +10,6 @@ mean speed and angle) follow from it and are kept to show what is compared.
 
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +22,6 @@ from coupler.config import Case
 from coupler.errors import DEMError
 from coupler.geometry import Centerline
 from coupler.impacts import ImpactDetector
-from coupler.progress import Progress
 from post.records import read_impacts, read_stats
 
 TESTS = Path(__file__).resolve().parent
@@ -196,10 +194,6 @@ def test_np2_mass_balance_and_stats(
     pd.testing.assert_frame_equal(sa, sb, check_exact=True)
 
 
-class _KillError(Exception):
-    pass
-
-
 @pytest.mark.liggghts
 @needs_mpi
 @needs_liggghts
@@ -207,42 +201,20 @@ class _KillError(Exception):
 def test_mpi_resume_after_kill_matches_the_uninterrupted_run(
         pair: tuple[Case, Path, dict[int, dict[str, Any]]], tmp_path: Path,
         monkeypatch: pytest.MonkeyPatch, resume_np: int) -> None:
+    from test_dem import assert_record_continues, kill_and_resume
+
     case, base_run, s = pair
-    monkeypatch.setattr(dem, "_PROGRESS_EVERY_S", 0.2)
-    run = tmp_path / "run"
-    shutil.copytree(base_run / "geometry", run / "geometry")
-    shutil.copytree(base_run / "flow", run / "flow")
-    out = run / "dem"
-
-    def killer(p: Progress) -> None:
-        if p.done > 1.7 * case.dem.checkpoint_interval_s:
-            raise _KillError
-
-    with pytest.raises(_KillError):
-        dem.run_dem(case, run, out, nprocs=2, progress=killer)
-    assert sorted((out / "restart").glob("state.*.npz")), "no checkpoint before the kill"
     # The checkpoint state is global: resuming on one rank works as well as on two.
-    summary = dem.run_dem(case, run, out, resume=True, nprocs=resume_np)
+    out, summary, t_ckpt = kill_and_resume(case, base_run, tmp_path, monkeypatch,
+                                           nprocs=2, resume_np=resume_np)
     assert summary["nprocs"] == resume_np
-    assert summary["resumed_from"] is not None
-    t_ckpt = int(Path(summary["resumed_from"]).name.split(".")[1]) * summary["dt_s"]
-    a, b = _table(case, base_run / "dem2"), _table(case, out)
-    keys = list(zip(b["t"], b["id"], b["bank"], b["tri"], strict=True))
-    assert len(keys) == len(set(keys)), "duplicate impact rows after resume"
-    pa, pb = a["t"] <= t_ckpt, b["t"] <= t_ckpt
-    for col in ("t", "id", "tri", "vx", "vy", "vz"):
-        np.testing.assert_array_equal(a[col][pa].to_numpy(), b[col][pb].to_numpy())
-    # No gap after it: the first impact is the uninterrupted run's, and most of the
-    # next ones (grains in contact at the checkpoint drift apart, see test_dem.py).
-    qa, qb = a["t"] > t_ckpt, b["t"] > t_ckpt
-    n = int(min(10, qa.sum(), qb.sum()))
-    assert n >= 1
-    assert b["t"][qb].iloc[0] == pytest.approx(a["t"][qa].iloc[0])
-    assert b["id"][qb].iloc[0] == a["id"][qa].iloc[0]
-    first_a = set(zip(a["id"][qa][:n].tolist(), a["bank"][qa][:n].tolist(), strict=True))
-    first_b = set(zip(b["id"][qb][:2 * n].tolist(), b["bank"][qb][:2 * n].tolist(), strict=True))
-    assert len(first_a & first_b) >= 0.6 * len(first_a)
-    assert 0.7 < qb.sum() / qa.sum() < 1.3
+
+    def columns(table: pd.DataFrame) -> dict[str, np.ndarray]:
+        return {c: table[c].to_numpy() for c in ("t", "id", "tri", "vx", "vy", "vz")} | {
+            "bank": table["bank"].astype(str).to_numpy()}
+
+    assert_record_continues(columns(_table(case, base_run / "dem2")),
+                            columns(_table(case, out)), t_ckpt)
     assert summary["inserted_count"] == s[2]["inserted_count"]
     assert summary["inserted_count"] == summary["present_count"] + summary["removed_count"]
     stats = read_stats(out, Centerline(case.channel))
