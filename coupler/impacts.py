@@ -214,12 +214,17 @@ class ImpactDetector:
         # A grain touching several triangles of one mesh (an edge, a fold) is one
         # contact: the deepest row stands for it (then the lowest triangle), whatever
         # order LIGGGHTS lists them in, which differs between MPI decompositions.
-        off = rows[:, _C_CENTRE] - rows[:, _C_POINT]
-        depth = -np.einsum("ij,ij->i", off, off)
-        order = np.lexsort((rows[:, _C_TRI], -depth, keys))
+        # Most samples have one row per pair, and skip the sort by depth.
+        order = np.argsort(keys)
         sk = keys[order]
         lead = np.ones(len(sk), dtype=bool)
         lead[1:] = sk[1:] != sk[:-1]
+        if not lead.all():
+            off = rows[:, _C_CENTRE] - rows[:, _C_POINT]
+            centre_dist2 = np.einsum("ij,ij->i", off, off)
+            order = np.lexsort((rows[:, _C_TRI], centre_dist2, keys))
+            sk = keys[order]
+            lead[1:] = sk[1:] != sk[:-1]
         first = order[lead]
         ukeys = sk[lead]
         is_new = ~_isin_sorted(ukeys, self._prev_keys)
@@ -306,23 +311,26 @@ class ImpactDetector:
             if not 0 <= tri < len(nm):
                 raise DEMError(f"contact on triangle {tri} beyond mesh {m} ({len(nm)} triangles)")
             nx, ny, nz = nm[tri].tolist()
+            # Pre-contact velocity: the previous sample's; a grain inserted since then
+            # (no previous sample) falls back to its current velocity.
             if j >= 0:
                 vx, vy, vz = look_v[j].tolist()
                 if use_g:
                     vn = max(-(vx * nx + vy * ny + vz * nz), 1e-12)
-                    dx, dy, dz = row[3] - row[0], row[4] - row[1], row[5] - row[2]
-                    delta = max(r - math.sqrt(dx * dx + dy * dy + dz * dz), 0.0)
+                    (cx, cy, cz), (px, py, pz) = row[_C_CENTRE], row[_C_POINT]
+                    delta = max(r - math.sqrt((cx - px) ** 2 + (cy - py) ** 2
+                                              + (cz - pz) ** 2), 0.0)
                     tau = min(max(gap - delta / vn, 0.0), gap)
                     vx, vy, vz = vx + tau * g[0], vy + tau * g[1], vz + tau * g[2]
             else:
-                vx, vy, vz = row[9], row[10], row[11]
+                vx, vy, vz = row[_C_VEL]
             if m == self.bed_mesh and -(vx * nx + vy * ny + vz * nz) < self.bed_min_normal_speed:
                 self.filtered += 1
                 continue
             out_ids.append(int(rid[i]))
             out_mesh.append(m)
             out_tri.append(tri)
-            out_p.append(row[0:3])
+            out_p.append(row[_C_POINT])
             out_v.append((vx, vy, vz))
             out_n.append((nx, ny, nz))
         if not out_ids:
