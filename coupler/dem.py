@@ -118,7 +118,7 @@ TEMPLATES = Path(__file__).resolve().parent.parent / "templates" / "liggghts"
 MESH_ORDER = ("bed", "leftBank", "rightBank", "lid", "inlet")
 """Meshes of the wall fix, in the order of compute wall/gran/local's mesh index."""
 RECORDED_BANKS = {0: "bed", 1: "left", 2: "right"}
-BED_MESH = 0
+BED_MESH = MESH_ORDER.index("bed")
 STATS_COLUMNS = "t,id,x,y,z,vx,vy,vz"
 _FEED_LENGTH_M = 0.02
 _PROGRESS_EVERY_S = 2.0
