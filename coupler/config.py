@@ -487,9 +487,10 @@ def case_to_toml(case: Case) -> str:
     return "\n".join(lines) + "\n"
 
 
-STAGE_CODE_VERSIONS: dict[str, int] = {"dem": 2}
+STAGE_CODE_VERSIONS: dict[str, int] = {"dem": 3}
 """Raised when a stage's code gives different results for the same inputs, so that
-finished stages of older code count as stale (dem 2: seed windows, coarse bed)."""
+finished stages of older code count as stale (dem 2: seed windows, coarse bed;
+dem 3: 2 cm neighbour bins, which reorder the contact sums)."""
 
 
 def stage_hash(case: Case, stage: str, upstream: Iterable[str] = ()) -> str:

@@ -326,7 +326,12 @@ def prepare_stage(case: Case, run_dir: Path, out_dir: Path, resume: bool,
     values: dict[str, Any] = {
         "xlo": float(lo[0]), "xhi": float(hi[0]), "ylo": float(lo[1]), "yhi": float(hi[1]),
         "zlo": float(lo[2]), "zhi": float(hi[2]),
-        "skin": d, "binsize": max(0.005, 2.0 * (d + d)),
+        # Bins of 2 cm: LIGGGHTS re-tabulates every wall triangle's bins at the first
+        # neighbour build after each `run` call (FixNeighlistMesh::post_run), and a
+        # bank triangle spans the bank height: with 5 mm bins that made a 100-step
+        # call 35 % slower per step than one long run on the default flume, with
+        # 2 cm bins 4 %.  A pile of 2,200 grains steps as fast (docs/BENCHMARKS.md).
+        "skin": d, "binsize": max(0.02, 4.0 * d),
         "kn_gg": gg.k_n, "kn_gw": gw.k_n, "kt_gg": gg.k_t, "kt_gw": gw.k_t,
         "gn_gg": gg.gamma_n, "gn_gw": gw.gamma_n, "gt_gg": gg.gamma_t, "gt_gw": gw.gamma_t,
         "mu_gg": gg.mu, "mu_gw": gw.mu, "dt": dt,
@@ -421,21 +426,11 @@ class DragCoupling:
 
         self.sampler = load_sampler(case, flow_dir)
         self.factor = factor
-        self.length = Centerline(case.channel).length
-        self.width = case.channel.width_m
-        self.slope = case.channel.slope
-        self.depth = float(self.sampler.depth)
         self.time_s = 0.0
 
     def fluid_velocity(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """Fluid velocity at grain centres, clamped onto the water volume."""
-        s, n = self.sampler.inverse.to_sn(x)
-        zeta = x[:, 2] + self.slope * s
-        eps = 1e-9
-        s = np.clip(s, eps, self.length - eps)
-        n = np.clip(n, -0.5 * self.width + eps, 0.5 * self.width - eps)
-        zeta = np.clip(zeta, eps, self.depth - eps)
-        return self.sampler.velocity_sn(s, n, zeta)
+        return self.sampler.velocity(x, clamp=True)
 
     def refresh(self, lmp: liggghts.Liggghts) -> None:
         """Write ``uf`` and ``Ksl`` of this process's grains (time kept in ``time_s``)."""

@@ -21,27 +21,35 @@ Modes:
   of ``K`` steps, :func:`coupler.dem.sample_impacts` after each);
 * ``drag_static``: the drag fixes on, ``uf`` and ``Ksl`` set once, one ``run`` call
   (what LIGGGHTS' implicit drag force itself costs);
-* ``drag``: the mapped drag, ``uf`` and ``Ksl`` refreshed from the flow sampler
-  every coupling interval (what the drag costs the DEM);
+* ``drag_zero``: the mapped drag exactly as in ``drag`` (fixes on, ``uf`` and
+  ``Ksl`` refreshed from the flow sampler every coupling interval in ``run`` calls
+  of that interval) with the drag factor set to zero: every operation of the
+  coupling is done, and the grains move exactly as in ``bare`` (checked: the
+  final positions are bit-identical), so the ratio is the coupling's cost alone;
+* ``drag``: the mapped drag with its real factor: the grains move differently
+  (carried by the flow, they hit the walls more often), so this ratio adds the
+  cost of the different motion to the cost of the coupling;
 * ``drag_recording``: the production loop: ``run`` calls of the impact-sampling
   interval ``K``, :func:`coupler.dem.sample_impacts` after each, the drag refreshed
   every coupling interval.
 
-Ratios per scene: ``drag_overhead = drag / bare`` (issue target <= 1.3),
-``drag_overhead_recorded = drag_recording / bare_recording`` (what the drag adds to
-a production run, which is cut into ``run`` calls of ``K`` steps for the impact
-sampling anyway), ``drag_force_only = drag_static / bare``,
-``recording_cost = drag_recording / drag`` and ``chunking_cost = bare_chunked /
-bare``, from wall times and (``_cpu``) from CPU times.  Each ``run`` call costs
-LIGGGHTS more than its steps: on the default flume 30 % per step at 100-step calls
-and 50 % at 10-step calls, against one long run (its set-up rebuilds the mesh
-neighbour lists).  Each variant runs in its own child process
+Ratios per scene: ``drag_overhead = drag_zero / bare`` (the issue's target
+<= 1.3: the mapped drag against the bare DEM on the same grains, walls and
+trajectories), ``drag_overhead_physics = drag / bare`` (with the drag's effect on
+the motion; ``contact_rows`` in the recording modes, the wall contacts per
+sample, shows how much more the walls are hit), ``drag_overhead_recorded =
+drag_recording / bare_recording`` (what the drag adds to a production run, which
+is cut into ``run`` calls of ``K`` steps for the impact sampling anyway),
+``drag_force_only = drag_static / bare``, ``recording_cost = drag_recording /
+drag`` and ``chunking_cost = bare_chunked / bare``, from wall times and
+(``_cpu``) from CPU times.  Each variant runs in its own child process
 (:func:`coupler.liggghts.run_in_child`), one after the other, in :data:`REPEATS`
 rounds; the fastest time of each mode is kept.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import resource
@@ -75,7 +83,8 @@ GRAINS = 600
 SETTLE_STEPS = 1000
 MEASURE_STEPS = 30000
 REPEATS = 3
-MODES = ("bare", "bare_chunked", "bare_recording", "drag_static", "drag", "drag_recording")
+MODES = ("bare", "bare_chunked", "bare_recording", "drag_static", "drag_zero", "drag",
+         "drag_recording")
 SCENES = ("flowing", "packed")
 
 
@@ -108,10 +117,13 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
             lmp.command("unfix cfd")
         lmp.setup()
         drag = None if mode.startswith("bare") else dem.DragCoupling(
-            p["case"], p["flow_dir"], p["drag_factor"])
+            p["case"], p["flow_dir"], 0.0 if mode == "drag_zero" else p["drag_factor"])
         if drag is not None:
             drag.refresh(lmp)
         lmp.run(p["settle_steps"])
+        if drag is not None:
+            # Packed grains are inserted at the first step, after the refresh above.
+            drag.refresh(lmp)
         natoms0 = lmp.natoms()
         n, k, ck = p["measure_steps"], p["sample_steps"], p["coupling_steps"]
         det = ImpactDetector(normals=bank_normals(p["stl"]), recorded=dem.RECORDED_BANKS,
@@ -119,12 +131,12 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
                              bed_mesh=dem.BED_MESH)
         refiner = (None if p["fine_bed"] is None
                    else BedRefiner(read_stl(p["fine_bed"]), p["cells_across"]))
-        sampled = 0
+        sampled = rows = 0
         cpu0 = time.process_time()
         t0 = time.perf_counter()
         if mode in ("bare", "drag_static"):
             lmp.run(n)
-        elif mode in ("bare_chunked", "drag"):
+        elif mode in ("bare_chunked", "drag_zero", "drag"):
             for _ in range(n // ck):
                 lmp.run(ck)
                 if drag is not None:
@@ -135,6 +147,9 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
                 lmp.run(k)
                 step += k
                 sampled += len(dem.sample_impacts(lmp, det, step * p["dt"], refiner=refiner))
+                # The reductions were computed by the sample: cached, free here.
+                mean = lmp.compute_scalar("cwave")
+                rows += round(lmp.compute_scalar("cwsum") / mean) if mean > 0 else 0
                 if drag is not None and step % ck == 0:
                     drag.refresh(lmp)
         wall = time.perf_counter() - t0
@@ -145,8 +160,12 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
             chunk = k if mode.endswith("_recording") else ck
             steps = (n // chunk) * chunk
         natoms1 = lmp.natoms()
+        order = np.argsort(lmp.atom_ids())
+        state = np.concatenate([lmp.atom_array("x")[order], lmp.atom_array("v")[order]])
     return {"mode": mode, "grains": 0.5 * (natoms0 + natoms1), "grains_start": natoms0,
             "steps": steps, "wall_s": wall, "cpu_s": cpu, "impacts": sampled,
+            "contact_rows": rows / max(1, n // k) if mode.endswith("_recording") else None,
+            "state": hashlib.sha256(state.tobytes()).hexdigest()[:16],
             "drag_refresh_s": drag.time_s if drag is not None else 0.0}
 
 
@@ -209,8 +228,10 @@ def bench_dem(workdir: str | Path | None = None, *, grains: int = GRAINS,
 
     Returns:
         Rows ``scene, mode, grains, steps, wall_s, cpu_s, particle_steps_per_s,
-        us_per_grain_step`` and per scene a ``ratios`` row with ``drag_overhead``,
-        ``drag_overhead_recorded``, ``recording_cost`` and their CPU-time versions.
+        us_per_grain_step, contact_rows, state`` and per scene a ``ratios`` row with
+        ``drag_overhead`` (and ``drag_zero_same_trajectory``, its validity),
+        ``drag_overhead_physics``, ``drag_overhead_recorded``, ``recording_cost``
+        and their CPU-time versions.
     """
     root = Path(workdir) if workdir is not None else (
         Path(tempfile.gettempdir()) / "coupler-bench")
@@ -253,11 +274,15 @@ def _time_modes(payload: dict[str, Any], out: Path, scene: str, repeats: int, k:
                      "particle_steps_per_s": gs / res["wall_s"],
                      "us_per_grain_step": 1e6 * res["wall_s"] / gs,
                      "drag_refresh_s": res["drag_refresh_s"],
-                     "impacts": res["impacts"], "repeats": repeats,
+                     "impacts": res["impacts"], "contact_rows": res["contact_rows"],
+                     "state": res["state"], "repeats": repeats,
                      "load_1min_max": max(loads[mode])})
     rows.append({
         "scene": scene, "mode": "ratios",
-        "drag_overhead": wall["drag"] / wall["bare"],
+        "drag_overhead": wall["drag_zero"] / wall["bare"],
+        # The control is only valid if the zero-factor drag left the motion untouched.
+        "drag_zero_same_trajectory": best["drag_zero"]["state"] == best["bare"]["state"],
+        "drag_overhead_physics": wall["drag"] / wall["bare"],
         "drag_overhead_recorded": wall["drag_recording"] / wall["bare_recording"],
         "chunking_cost": wall["bare_chunked"] / wall["bare"],
         "drag_overhead_same_chunks": wall["drag"] / wall["bare_chunked"],
@@ -265,7 +290,8 @@ def _time_modes(payload: dict[str, Any], out: Path, scene: str, repeats: int, k:
         "recording_cost": wall["drag_recording"] / wall["drag"],
         "production_over_bare": wall["drag_recording"] / wall["bare"],
         # CPU-time ratios: what the ratios are worth on a machine shared with other jobs.
-        "drag_overhead_cpu": cpu["drag"] / cpu["bare"],
+        "drag_overhead_cpu": cpu["drag_zero"] / cpu["bare"],
+        "drag_overhead_physics_cpu": cpu["drag"] / cpu["bare"],
         "drag_overhead_recorded_cpu": cpu["drag_recording"] / cpu["bare_recording"],
         "recording_cost_cpu": cpu["drag_recording"] / cpu["drag"],
     })

@@ -542,16 +542,21 @@ class FlowSampler:
         s, n, _, _ = self.inverse.to_sn_tangent(pts)
         return self._inside_mask(s, n, pts[:, 2] + self.slope * s)
 
-    def velocity(self, points: ArrayLike, *, depth_averaged: bool = False) -> FloatArray:
+    def velocity(self, points: ArrayLike, *, depth_averaged: bool = False,
+                 clamp: bool = False) -> FloatArray:
         """Fluid velocity (N, 3) at DEM points (N, 3).
 
         Args:
             points: DEM coordinates.
             depth_averaged: Return the depth-averaged velocity (no eq 9-10 profile for
                 the depth-averaged model, the layer average for rans3d).
+            clamp: Evaluate points outside the water at the nearest ``(s, n, zeta)``
+                inside it instead of raising (grain centres sit up to a radius
+                beyond the water's bounds, and a grain can overlap a wall).
 
         Raises:
-            OutsideChannelError: If any point is outside the channel or the water.
+            OutsideChannelError: If any point is outside the channel or the water
+                (``clamp=False`` only).
         """
         pts = self._points(points)
         px, py, pz = (np.ascontiguousarray(pts[:, k]) for k in range(3))
@@ -565,16 +570,28 @@ class FlowSampler:
             b = slice(a, a + _CHUNK)
             s, n, ct, st, ok[b] = self.inverse.chunk(px[b], py[b])
             loc[0, b], loc[1, b], loc[2, b], loc[3, b] = s, n, ct, st
-            out[b] = self._velocity_chunk(s, n, pz[b] + self.slope * s, ct, st,
-                                          depth_averaged).T
+            zeta = pz[b] + self.slope * s
+            if clamp:
+                s, n, zeta = self._clamp(s, n, zeta)
+            out[b] = self._velocity_chunk(s, n, zeta, ct, st, depth_averaged).T
         bad = self.inverse.fix(px, py, ok, loc)
         s, n = loc[0], loc[1]
         zeta = pz + self.slope * s
-        self._check_inside(s, n, zeta, pts)
+        if clamp:
+            s, n, zeta = self._clamp(s, n, zeta)
+        else:
+            self._check_inside(s, n, zeta, pts)
         if np.any(bad):
             out[bad] = self._velocity_chunk(s[bad], n[bad], zeta[bad], loc[2, bad],
                                             loc[3, bad], depth_averaged).T
         return out
+
+    def _clamp(self, s: FloatArray, n: FloatArray, zeta: FloatArray
+               ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        eps = 1e-9
+        half = 0.5 * self.width - eps
+        return (np.clip(s, eps, self.length - eps), np.clip(n, -half, half),
+                np.clip(zeta, eps, self.depth - eps))
 
     def velocity_sn(self, s: ArrayLike, n: ArrayLike, zeta: ArrayLike, *,
                     depth_averaged: bool = False) -> FloatArray:

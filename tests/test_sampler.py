@@ -269,6 +269,36 @@ def test_outside_points_raise(linear2d: FlowSampler, ds: float, n: float, dzeta:
             sp.velocity_sn([s], [n], [zeta])
 
 
+@pytest.mark.parametrize(("ds", "n", "dzeta"), [
+    (0.0, 0.0253, 0.0), (0.0, -0.0253, 0.0), (-4e-4, 0.0, 0.0), (4e-4, 0.01, 0.0),
+    (0.0, 0.0, -3e-4), (0.0, 0.02, 3e-4),
+])
+def test_clamp_evaluates_outside_points_at_the_nearest_water_point(
+        linear2d: FlowSampler, ds: float, n: float, dzeta: float) -> None:
+    # The DEM drag samples grain centres, which sit up to a radius beyond the water.
+    sp = linear2d
+    s = ds if ds < 0 else (sp.length + ds if ds > 0 else 1.7)
+    zeta = (sp.depth + dzeta) if dzeta > 0 else (dzeta if dzeta < 0 else 0.5 * sp.depth)
+    if ds < 0:
+        bad = np.array([[s, n, zeta - CL.slope * s]])
+    elif ds > 0:
+        end = CL.position(np.array([sp.length]))[0]
+        bad = np.array([[end[0] + ds, end[1] + n, zeta - CL.slope * s]])
+    else:
+        bad = dem_points(CL, np.array([s]), np.array([n]), np.array([zeta]))
+    ok_s, ok_n, ok_z = interior(sp, 30)
+    pts = dem_points(CL, ok_s, ok_n, ok_z)
+    got = sp.velocity(np.vstack([pts, bad]), clamp=True)
+    assert np.array_equal(got[:30], sp.velocity(pts))
+    eps = 1e-9
+    ref = sp.velocity_sn([np.clip(s, eps, sp.length - eps)],
+                         [np.clip(n, -0.5 * sp.width + eps, 0.5 * sp.width - eps)],
+                         [np.clip(zeta, eps, sp.depth - eps)])
+    # velocity_sn turns the field with theta(s), velocity with the inverse's tangent.
+    assert np.max(np.abs(got[30] - ref[0])) < 1e-9
+    assert np.max(np.abs(got[30])) > 0.1
+
+
 def test_points_on_the_walls_are_inside(linear2d: FlowSampler) -> None:
     sp = linear2d
     s = np.array([0.0, sp.length, 1.0, 1.0, 2.0])
