@@ -330,7 +330,7 @@ def prepare_stage(case: Case, run_dir: Path, out_dir: Path, resume: bool,
         # neighbour build after each `run` call (FixNeighlistMesh::post_run), and a
         # bank triangle spans the bank height: with 5 mm bins that made a 100-step
         # call 35 % slower per step than one long run on the default flume, with
-        # 2 cm bins 4 %.  A pile of 2,200 grains steps as fast (docs/BENCHMARKS.md).
+        # 2 cm bins 2-9 %.  A pile of 2,200 grains steps as fast (docs/BENCHMARKS.md).
         "skin": d, "binsize": max(0.02, 4.0 * d),
         "kn_gg": gg.k_n, "kn_gw": gw.k_n, "kt_gg": gg.k_t, "kt_gw": gw.k_t,
         "gn_gg": gg.gamma_n, "gn_gw": gw.gamma_n, "gt_gg": gg.gamma_t, "gt_gw": gw.gamma_t,
