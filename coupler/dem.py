@@ -103,6 +103,7 @@ from coupler.impacts import (
     bank_normals,
     read_stl,
     read_wall_contacts,
+    wall_contact_count,
 )
 from coupler.progress import Progress
 
@@ -591,9 +592,7 @@ class _RowCounts:
     @staticmethod
     def check(lmp: liggghts.Liggghts, ranks: _Ranks, n: int, step: int) -> None:
         """The ranks' counts must add up to the global count of ``read_wall_contacts``."""
-        total = lmp.compute_scalar("cwsum")
-        mean = lmp.compute_scalar("cwave")
-        expected = round(total / mean) if mean > 0 else 0
+        expected = wall_contact_count(lmp)
         got = ranks.sum(n)
         if got != expected:
             raise DEMError(f"step {step}: the ranks' wall-contact rows add up to {got}, "

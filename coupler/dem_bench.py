@@ -63,7 +63,13 @@ import numpy as np
 
 from coupler import dem, liggghts, pipeline
 from coupler.config import load_case
-from coupler.impacts import BedRefiner, ImpactDetector, bank_normals, read_stl
+from coupler.impacts import (
+    BedRefiner,
+    ImpactDetector,
+    bank_normals,
+    read_stl,
+    wall_contact_count,
+)
 
 __all__ = ["GRAINS", "MODES", "SCENES", "bench_dem"]
 
@@ -148,8 +154,7 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
                 step += k
                 sampled += len(dem.sample_impacts(lmp, det, step * p["dt"], refiner=refiner))
                 # The reductions were computed by the sample: cached, free here.
-                mean = lmp.compute_scalar("cwave")
-                rows += round(lmp.compute_scalar("cwsum") / mean) if mean > 0 else 0
+                rows += wall_contact_count(lmp)
                 if drag is not None and step % ck == 0:
                     drag.refresh(lmp)
         wall = time.perf_counter() - t0

@@ -63,6 +63,7 @@ __all__ = [
     "read_stl",
     "read_wall_contacts",
     "triangle_normals",
+    "wall_contact_count",
 ]
 
 log = logging.getLogger(__name__)
@@ -120,19 +121,27 @@ def triangle_normals(tris: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 # -- reading contacts ------------------------------------------------------------------
+def wall_contact_count(lmp: Liggghts, sum_id: str = "cwsum", ave_id: str = "cwave") -> int:
+    """Global row count of ``compute wall/gran/local`` at the current step.
+
+    ``sum(id) / ave(id)`` from two ``compute reduce`` on the id column (the library
+    interface has no local row count); ids are >= 1.
+    """
+    total = lmp.compute_scalar(sum_id)
+    mean = lmp.compute_scalar(ave_id)
+    return round(total / mean) if mean > 0 else 0
+
+
 def read_wall_contacts(lmp: Liggghts, compute_id: str = "cw", sum_id: str = "cwsum",
                        ave_id: str = "cwave", nrows: int | None = None) -> NDArray[np.float64]:
     """Rows (n, 15) of ``compute wall/gran/local pos vel id`` at the current step.
 
-    The row count is ``sum(id) / ave(id)`` from two ``compute reduce`` on the id
-    column (the library interface has no local row count); ids are >= 1.  The
-    reductions are global, so under MPI the caller passes this rank's ``nrows``
-    (``coupler.dem`` takes it from a per-rank ``dump local`` header).
+    The row count comes from :func:`wall_contact_count`.  Its reductions are
+    global, so under MPI the caller passes this rank's ``nrows`` (``coupler.dem``
+    takes it from a per-rank ``dump local`` header).
     """
     if nrows is None:
-        total = lmp.compute_scalar(sum_id)
-        mean = lmp.compute_scalar(ave_id)
-        nrows = round(total / mean) if mean > 0 else 0
+        nrows = wall_contact_count(lmp, sum_id, ave_id)
     return lmp.compute_local(compute_id, CONTACT_COLUMNS, nrows)
 
 

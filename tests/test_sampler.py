@@ -241,16 +241,12 @@ def test_secondary_vanishes_in_straight_uniform_flow(tmp_path: Path) -> None:
 
 
 # -- outside points ------------------------------------------------------------------------
-@pytest.mark.parametrize(("ds", "n", "dzeta"), [
-    (0.0, 0.0250001, 0.0), (0.0, -0.0250001, 0.0), (-1e-4, 0.0, 0.0), (1e-4, 0.0, 0.0),
-    (0.0, 0.0, -1e-6), (0.0, 0.0, 1e-6),
-])
-def test_outside_points_raise(linear2d: FlowSampler, ds: float, n: float, dzeta: float) -> None:
-    sp = linear2d
+def outside_point(sp: FlowSampler, ds: float, n: float, dzeta: float
+                  ) -> tuple[float, float, np.ndarray]:
+    """``s``, ``zeta`` and the DEM point (1, 3): ``ds`` beyond an end (or s = 1.7),
+    ``n`` across, ``dzeta`` beyond the bed or the surface (or mid-depth)."""
     s = ds if ds < 0 else (sp.length + ds if ds > 0 else 1.7)
     zeta = (sp.depth + dzeta) if dzeta > 0 else (dzeta if dzeta < 0 else 0.5 * sp.depth)
-    ok_s, ok_n, ok_z = interior(sp, 50)
-    pts = dem_points(CL, ok_s, ok_n, ok_z)
     if ds < 0:  # before the inlet the straight entry reach continues along -x
         bad = np.array([[s, n, zeta - CL.slope * s]])
     elif ds > 0:
@@ -258,6 +254,18 @@ def test_outside_points_raise(linear2d: FlowSampler, ds: float, n: float, dzeta:
         bad = np.array([[end[0] + ds, end[1] + n, zeta - CL.slope * s]])
     else:
         bad = dem_points(CL, np.array([s]), np.array([n]), np.array([zeta]))
+    return s, zeta, bad
+
+
+@pytest.mark.parametrize(("ds", "n", "dzeta"), [
+    (0.0, 0.0250001, 0.0), (0.0, -0.0250001, 0.0), (-1e-4, 0.0, 0.0), (1e-4, 0.0, 0.0),
+    (0.0, 0.0, -1e-6), (0.0, 0.0, 1e-6),
+])
+def test_outside_points_raise(linear2d: FlowSampler, ds: float, n: float, dzeta: float) -> None:
+    sp = linear2d
+    s, zeta, bad = outside_point(sp, ds, n, dzeta)
+    ok_s, ok_n, ok_z = interior(sp, 50)
+    pts = dem_points(CL, ok_s, ok_n, ok_z)
     mixed = np.vstack([pts[:20], bad, bad, pts[20:]])
     with pytest.raises(OutsideChannelError) as err:
         sp.velocity(mixed)
@@ -277,15 +285,7 @@ def test_clamp_evaluates_outside_points_at_the_nearest_water_point(
         linear2d: FlowSampler, ds: float, n: float, dzeta: float) -> None:
     # The DEM drag samples grain centres, which sit up to a radius beyond the water.
     sp = linear2d
-    s = ds if ds < 0 else (sp.length + ds if ds > 0 else 1.7)
-    zeta = (sp.depth + dzeta) if dzeta > 0 else (dzeta if dzeta < 0 else 0.5 * sp.depth)
-    if ds < 0:
-        bad = np.array([[s, n, zeta - CL.slope * s]])
-    elif ds > 0:
-        end = CL.position(np.array([sp.length]))[0]
-        bad = np.array([[end[0] + ds, end[1] + n, zeta - CL.slope * s]])
-    else:
-        bad = dem_points(CL, np.array([s]), np.array([n]), np.array([zeta]))
+    s, zeta, bad = outside_point(sp, ds, n, dzeta)
     ok_s, ok_n, ok_z = interior(sp, 30)
     pts = dem_points(CL, ok_s, ok_n, ok_z)
     got = sp.velocity(np.vstack([pts, bad]), clamp=True)
