@@ -20,7 +20,7 @@ from coupler.errors import CaseError, CouplerError, RunError, SolverError
 from coupler.pipeline import STAGES, create_run, run, status
 from coupler.progress import ProgressPrinter
 from coupler.resources import bundled_case, bundled_cases
-from coupler.study import parse_vary, run_study
+from coupler.study import parse_vary, run_sensitivity, run_study
 from coupler.verification.registry import all_checks
 from post.ensemble import format_ensemble
 
@@ -57,9 +57,14 @@ def _parser() -> argparse.ArgumentParser:
 
     st = sub.add_parser("study", help="run variants and report speed against error")
     st.add_argument("run", type=Path)
-    st.add_argument("--vary", action="append", required=True, metavar="KEY=V1,V2,...")
+    what = st.add_mutually_exclusive_group(required=True)
+    what.add_argument("--vary", action="append", metavar="KEY=V1,V2,...")
+    what.add_argument("--sensitivity", action="store_true",
+                      help="the one-at-a-time modelling choices against RUN's ensemble noise")
     st.add_argument("--reference", metavar="KEY=V", help="default: the most expensive variant")
     st.add_argument("--np", type=int, default=1, dest="nprocs")
+    st.add_argument("--jobs", type=int, default=1,
+                    help="variants run at a time, each in its own process")
 
     v = sub.add_parser("verify", help="run a verification check against analytic values")
     v.add_argument("name", nargs="?")
@@ -204,8 +209,16 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace, progress: ProgressPrinter) -> int:
+    if args.sensitivity:
+        ranked = run_sensitivity(args.run, jobs=args.jobs, nprocs=args.nprocs,
+                                 progress=progress)
+        cols = ["rank", "factor", "setting", *(c for c in ranked if c.startswith("z_"))]
+        print(ranked[cols].to_string(index=False, float_format=lambda x: f"{x:.3g}"))
+        print(f"table: {args.run / 'study' / 'sensitivity.csv'}, figure: "
+              f"{args.run / 'study' / 'tornado.png'}")
+        return 0
     table = run_study(args.run, parse_vary(args.vary), reference=args.reference,
-                      nprocs=args.nprocs, progress=progress)
+                      nprocs=args.nprocs, progress=progress, jobs=args.jobs)
     cols = [c for c in ("variant", "wall_total_s", "speedup", "width_l2_left", "width_l2_right",
                         "d_mean_impact_speed_m_s", "d_mean_impact_angle_deg",
                         "d_impact_count", "dem_steps") if c in table]

@@ -33,6 +33,7 @@ from coupler import pipeline
 from coupler.case.config import CaseError
 from coupler.errors import CouplerError
 from coupler.progress import Progress, ProgressCallback, null_progress
+from coupler.resources import default_jobs
 
 __all__ = [
     "ENSEMBLE_DIR",
@@ -51,14 +52,6 @@ ENSEMBLE_DIR = "ensemble"
 SEED_PREFIX = "seed-"
 _MAX_SEEDS = 1000
 _UPSTREAM = ("geometry", "flow")
-
-
-def default_jobs() -> int:
-    """Seeds run at a time by default: the number of cores this process may use."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
 
 
 def _check_count(key: str, value: Any, lo: int, hi: int) -> int:

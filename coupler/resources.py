@@ -1,6 +1,6 @@
-"""Files shipped with the package: solver input templates and the bundled cases.
+"""What a run may use: the files shipped with the package and the cores of this machine.
 
-Both live at the top of the source tree (``templates/``, ``cases/``) and are reached
+The files live at the top of the source tree (``templates/``, ``cases/``) and are reached
 through ``coupler/templates`` and ``coupler/cases`` (links in a checkout, copied
 directories in a wheel), so :mod:`importlib.resources` finds them the same way in a
 checkout, an editable install and an installed wheel.
@@ -8,10 +8,11 @@ checkout, an editable install and an installed wheel.
 
 from __future__ import annotations
 
+import os
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["bundled_case", "bundled_cases", "cases_dir", "templates_dir"]
+__all__ = ["bundled_case", "bundled_cases", "cases_dir", "default_jobs", "templates_dir"]
 
 _CASE_SUFFIX = ".toml"
 
@@ -41,3 +42,11 @@ def bundled_case(name: str) -> Path | None:
     """The bundled case file called ``name`` (with or without ``.toml``), else ``None``."""
     stem = name[: -len(_CASE_SUFFIX)] if name.endswith(_CASE_SUFFIX) else name
     return bundled_cases().get(stem)
+
+
+def default_jobs() -> int:
+    """Independent runs (seeds, variants) at a time by default: the cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)

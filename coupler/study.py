@@ -35,12 +35,14 @@ import itertools
 import json
 import logging
 import math
+import multiprocessing
 import os
 import re
 import resource
 import shutil
 import tempfile
 import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -53,7 +55,7 @@ from coupler import pipeline, provenance
 from coupler.case.config import CaseError, case_to_toml, load_case
 from coupler.errors import CouplerError
 from coupler.progress import Progress, ProgressCallback, null_progress
-from coupler.resources import cases_dir
+from coupler.resources import cases_dir, default_jobs
 
 __all__ = [
     "FACTORS",
@@ -70,7 +72,10 @@ __all__ = [
     "pooled_l2",
     "preset_study",
     "preset_summary",
+    "run_sensitivity",
     "run_study",
+    "sensitivity_points",
+    "sensitivity_report",
     "standard_study",
     "variant_metrics",
     "variants",
@@ -322,7 +327,7 @@ def run_study(
     run_dir: str | Path, vary: dict[str, list[str]], *, reference: str | None = None,
     nprocs: int = 1, progress: ProgressCallback | None = None,
     extra: tuple[str, ...] = (), tag: str | None = None,
-    points: list[tuple[str, ...]] | None = None,
+    points: list[tuple[str, ...]] | None = None, jobs: int | None = 1,
 ) -> pd.DataFrame:
     """Run every variant, compare with the reference, write results and a Pareto figure.
 
@@ -340,6 +345,7 @@ def run_study(
         points: Explicit variants (override tuples) run instead of the product of
             ``vary``, for keys that must change together (a time step and its
             impact-sampling interval).
+        jobs: Variants run at a time, each in its own process (``None``: the cores).
 
     Returns:
         The results table (also ``RUN/study/results[-tag].csv``); a variant whose
@@ -374,46 +380,43 @@ def run_study(
         ref_i = matches[0]
     study_dir = run_dir / "study"
     study_dir.mkdir(exist_ok=True)
-    rows = []
-    for i, var in enumerate(todo):
+    jobs = _check_jobs(jobs)
+    rows: list[dict[str, Any] | None] = [None] * len(todo)
+
+    def prepare(var: Variant) -> tuple[Path, list[str]]:
         vdir = study_dir / var.dirname
-        progress(Progress("study", i, len(todo), "variants", var.label))
         _prepare_variant(base_case, vdir, var.overrides)
-        reused = _reuse_stages(vdir, _pool(run_dir, study_dir))
-        load = os.getloadavg()[0]
-        cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        cpu_self0 = resource.getrusage(resource.RUSAGE_SELF)
-        t0 = time.perf_counter()
-        try:
-            results = pipeline.run(vdir, nprocs=nprocs, progress=progress)
-        except CouplerError as exc:
-            # One failing setting (e.g. a time step the case's fixed sampling
-            # interval cannot follow) must not discard the others.
-            log.error("variant %s failed: %s", var.label, exc)
-            rows.append({"variant": var.label, **dict(o.split("=", 1) for o in var.overrides),
-                         "reused": "+".join(reused), "error": f"{type(exc).__name__}: {exc}"})
-            continue
-        wall = time.perf_counter() - t0
-        cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        cpu_self1 = resource.getrusage(resource.RUSAGE_SELF)
-        cpu = (cpu1.ru_utime + cpu1.ru_stime - cpu0.ru_utime - cpu0.ru_stime
-               + cpu_self1.ru_utime + cpu_self1.ru_stime
-               - cpu_self0.ru_utime - cpu_self0.ru_stime)
-        ran = [st for st, r in results.items() if not r.get("skipped")]
-        record = {"run_wall_s": wall, "run_cpu_s": cpu, "load_1min": load,
-                  "computed": "+".join(ran)}
-        # A rerun that computed nothing keeps the cost measured when it did.
-        old = pipeline.read_json(vdir / _RUN_RECORD)
-        if ran or old is None:
-            pipeline.write_json(vdir / _RUN_RECORD, record)
-        else:
-            record = {**record, **{k: old[k] for k in record if k in old and k != "load_1min"}}
-        row = {"variant": var.label, **dict(o.split("=", 1) for o in var.overrides),
-               "reused": "+".join(reused), "ran": "+".join(ran), **record}
-        row.update(variant_metrics(vdir))
-        rows.append(row)
+        return vdir, _reuse_stages(vdir, _pool(run_dir, study_dir))
+
+    if jobs == 1:
+        for i, var in enumerate(todo):
+            progress(Progress("study", i, len(todo), "variants", var.label))
+            vdir, reused = prepare(var)
+            rows[i] = _variant_row(var, vdir, reused,
+                                   _run_variant(str(vdir), nprocs, progress))
+    else:
+        # Each variant in its own fresh interpreter, as the ensemble's seeds: the
+        # solvers are single-threaded, so J variants keep J cores busy.  A variant
+        # is prepared when it is submitted, so it reuses what has finished by then.
+        ctx = multiprocessing.get_context("spawn")
+        done = 0
+        progress(Progress("study", 0, len(todo), "variants", f"{jobs} at a time"))
+        with ProcessPoolExecutor(max_workers=min(jobs, len(todo)), mp_context=ctx) as pool:
+            pending: dict[Future[dict[str, Any]], tuple[int, Path, list[str]]] = {}
+            queue = list(enumerate(todo))
+            while queue or pending:
+                while queue and len(pending) < jobs:
+                    i, var = queue.pop(0)
+                    vdir, reused = prepare(var)
+                    pending[pool.submit(_run_variant, str(vdir), nprocs)] = (i, vdir, reused)
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for fut in finished:
+                    i, vdir, reused = pending.pop(fut)
+                    rows[i] = _variant_row(todo[i], vdir, reused, fut.result())
+                    done += 1
+                    progress(Progress("study", done, len(todo), "variants", todo[i].label))
     progress(Progress("study", len(todo), len(todo), "variants", "done"))
-    table = pd.DataFrame(rows)
+    table = pd.DataFrame([r for r in rows if r is not None])
     if "error" not in table:
         table["error"] = ""
     table["error"] = table["error"].fillna("")
@@ -428,6 +431,61 @@ def run_study(
     table.to_csv(study_dir / f"results{suffix}.csv", index=False)
     _pareto(table, study_dir / f"pareto{suffix}.png")
     return table
+
+
+def _check_jobs(jobs: int | None) -> int:
+    if jobs is None:
+        return default_jobs()
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or not 1 <= jobs <= 256:
+        raise CaseError("--jobs", jobs, "an integer from 1 to 256")
+    return jobs
+
+
+def _run_variant(vdir: str, nprocs: int,
+                 progress: ProgressCallback | None = None) -> dict[str, Any]:
+    """Run one variant's stages (in this process or a worker) and measure its cost.
+
+    Returns:
+        ``error`` (empty on success), the stages that ran, and the wall and CPU time
+        of this process and its children (the solvers) spent on it.
+    """
+    load = os.getloadavg()[0]
+    cpu0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    self0 = resource.getrusage(resource.RUSAGE_SELF)
+    t0 = time.perf_counter()
+    try:
+        results = pipeline.run(Path(vdir), nprocs=nprocs, progress=progress)
+    except CouplerError as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
+    wall = time.perf_counter() - t0
+    cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    self1 = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = (cpu1.ru_utime + cpu1.ru_stime - cpu0.ru_utime - cpu0.ru_stime
+           + self1.ru_utime + self1.ru_stime - self0.ru_utime - self0.ru_stime)
+    return {"error": "", "ran": [st for st, r in results.items() if not r.get("skipped")],
+            "run_wall_s": wall, "run_cpu_s": cpu, "load_1min": load}
+
+
+def _variant_row(var: Variant, vdir: Path, reused: list[str],
+                 res: dict[str, Any]) -> dict[str, Any]:
+    """The results row of one variant from what :func:`_run_variant` returned."""
+    head = {"variant": var.label, **dict(o.split("=", 1) for o in var.overrides),
+            "reused": "+".join(reused)}
+    if res["error"]:
+        # One failing setting (e.g. a time step the case's fixed sampling
+        # interval cannot follow) must not discard the others.
+        log.error("variant %s failed: %s", var.label, res["error"])
+        return {**head, "error": res["error"]}
+    ran = res["ran"]
+    record = {k: res[k] for k in ("run_wall_s", "run_cpu_s", "load_1min")}
+    record["computed"] = "+".join(ran)
+    # A rerun that computed nothing keeps the cost measured when it did.
+    old = pipeline.read_json(vdir / _RUN_RECORD)
+    if ran or old is None:
+        pipeline.write_json(vdir / _RUN_RECORD, record)
+    else:
+        record = {**record, **{k: old[k] for k in record if k in old and k != "load_1min"}}
+    return {**head, "ran": "+".join(ran), **record, **variant_metrics(vdir)}
 
 
 def _compare(table: pd.DataFrame, ref_i: int | None) -> pd.DataFrame:
@@ -811,16 +869,23 @@ _SUMMARY_COLUMNS = (
 
 # -- sensitivity to modelling choices (issue #14) ---------------------------------------
 SENSITIVITY: tuple[tuple[str, str, str], ...] = (
+    # The most expensive first, so that two workers finish together.
     ("flow model", "flow.model", "rans3d"),
-    ("side-wall friction", "wall.friction", "0.25"),
-    ("secondary-flow closure", "flow.secondary_flow", "paper"),
+    ("grain stiffness", "dem.grain_youngs_modulus_pa", "2e7"),
     ("lid mode", "dem.mode", "free"),
+    ("turbulence", "dem.turbulence", "random-walk"),
+    ("flow model", "flow.model", "depth-averaged"),
+    ("side-wall friction", "flow.sidewall_friction", "none"),
+    ("secondary-flow closure", "flow.secondary_flow", "paper"),
     ("min normal speed", "erosion.min_normal_speed_m_s", "0.04"),
     ("Brinell hardness", "wall.brinell_hardness", "50"),
-    ("grain stiffness", "dem.grain_youngs_modulus_pa", "5e7"),
 )
-"""(factor, key, value) of the one-at-a-time changes around the default case;
-``dem.turbulence`` joins once the DEM has it.  Each is one run on the base seed."""
+"""(factor, key, value) of the one-at-a-time changes around the default case
+(``cases/mishra2016.toml``).  Each is one run on the base seed.  The alternatives are
+the case's other choices (rigid lid, 3-D RANS; R = h as in the paper; the paper's
+eq-10 closure; free grains), the turbulence the default leaves out, a twice as
+strict impact filter, a twice as hard mortar and a grain 4x stiffer (contact time
+0.57x, so 1.7x the DEM steps)."""
 
 
 def sensitivity_points() -> dict[str, tuple[str, str, tuple[str, ...]]]:
@@ -830,6 +895,31 @@ def sensitivity_points() -> dict[str, tuple[str, str, tuple[str, ...]]]:
         var = Variant((f"{key}={value}",))
         out[var.dirname] = (factor, f"{key}={value}", var.overrides)
     return out
+
+
+def run_sensitivity(run_dir: str | Path, *, jobs: int | None = None, nprocs: int = 1,
+                    progress: ProgressCallback | None = None) -> pd.DataFrame:
+    """Run the :data:`SENSITIVITY` changes of RUN and rank them against its seed noise.
+
+    The variants go to ``RUN/study/`` (``results-sensitivity.csv``), ``jobs`` at a
+    time; the ranked table and tornado figure to ``RUN/study/sensitivity.csv`` and
+    ``tornado.png`` (:func:`sensitivity_report`).  RUN needs its ensemble first
+    (``coupler ensemble RUN --seeds 4``): it is the noise floor.
+
+    Raises:
+        RunError: No ensemble or base post summary (checked before any variant runs),
+            or every variant failed.
+        PostError: A variant without a post summary (it failed).
+    """
+    run = Path(run_dir)
+    if (pipeline.read_json(run / "ensemble" / "summary.json") is None
+            or pipeline.read_json(run / "post" / "summary.json") is None):
+        raise pipeline.RunError(f"{run} needs a finished post stage and an ensemble "
+                                f"(`coupler ensemble {run} --seeds 4`) for the noise floor")
+    pts = sensitivity_points()
+    run_study(run, {}, points=[ov for _, _, ov in pts.values()], tag="sensitivity",
+              jobs=jobs, nprocs=nprocs, progress=progress)
+    return sensitivity_report(run)
 
 
 def sensitivity_report(run_dir: str | Path, points: dict[str, tuple[str, str]] | None = None,

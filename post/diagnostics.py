@@ -57,8 +57,14 @@ def angle_table(impacts: pd.DataFrame, edges: NDArray[np.float64]) -> pd.DataFra
         })
         if speed is not None:
             stats["mean_impact_speed_m_s"] = pd.Series(speed[m]).groupby(idx[m]).mean()
-        for name, q in _QUANTILES.items():
-            stats[name] = g.quantile(q)
+        # One grouped sort for all the quantiles, not one per quantile.
+        if len(sub):
+            qs = g.quantile(list(_QUANTILES.values())).unstack()
+            for name, q in _QUANTILES.items():
+                stats[name] = qs[q]
+        else:
+            for name in _QUANTILES:
+                stats[name] = np.nan
         out = _bins_frame(edges).merge(stats, left_on="bin", right_index=True, how="left")
         out["impacts"] = out["impacts"].fillna(0).astype(np.int64)
         out.insert(0, "group", group)

@@ -134,9 +134,11 @@ def sklar_dietrich_ratio(
 def finnie_angle_function(alpha: ArrayLike, k: float = FINNIE_K) -> NDArray[np.float64]:
     """Finnie's f(alpha), continuous at ``tan alpha = K/6``."""
     _, a = _speed_angle(0.0, alpha)
-    low = np.sin(2.0 * a) - (6.0 / k) * np.sin(a) ** 2
-    high = k * np.cos(a) ** 2 / 6.0
-    return np.where(np.tan(a) <= k / 6.0, low, high)
+    sa, ca = np.sin(a), np.cos(a)
+    # sin 2a = 2 sin a cos a; tan a <= K/6 is a <= atan(K/6) on [0, pi/2].
+    low = sa * (2.0 * ca - (6.0 / k) * sa)
+    high = (k / 6.0) * ca * ca
+    return np.where(a <= math.atan(k / 6.0), low, high)
 
 
 def finnie_ratio(

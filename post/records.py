@@ -42,9 +42,12 @@ def bank_mask(table: pd.DataFrame, *names: str) -> NDArray[np.bool_]:
     """Rows of an impact table whose bank is one of ``names`` (fast on categoricals)."""
     col = table["bank"]
     if isinstance(col.dtype, pd.CategoricalDtype):
+        # A lookup table on the codes: one gather instead of isin's sort (code -1,
+        # a missing bank, reads the table's last entry, which is False).
         cats = list(col.cat.categories)
-        wanted = [cats.index(n) for n in names if n in cats]
-        return np.isin(col.cat.codes.to_numpy(), wanted)
+        lut = np.zeros(len(cats) + 1, dtype=bool)
+        lut[[cats.index(n) for n in names if n in cats]] = True
+        return lut[col.cat.codes.to_numpy()]
     return np.isin(col.to_numpy(), names)
 
 

@@ -461,7 +461,52 @@ def test_second_study_reruns_nothing(tiny_study: tuple[Path, pd.DataFrame]) -> N
     assert (table["run_cpu_s"] > 0).all()
 
 
+def test_variants_run_two_at_a_time_match_one_at_a_time(
+        tiny_study: tuple[Path, pd.DataFrame]) -> None:
+    run, table = tiny_study
+    vary = {"dem.coupling_interval_steps": ["200", "50"], "erosion.min_normal_speed_m_s": ["0.05"]}
+    par = run_study(run, vary, jobs=2, tag="parallel")
+    # Each variant reused its DEM from the first study and ran only its post stage,
+    # each in its own process; the rows keep the variants' order.
+    assert list(par["variant"]) == [
+        "dem.coupling_interval_steps=200,erosion.min_normal_speed_m_s=0.05",
+        "dem.coupling_interval_steps=50,erosion.min_normal_speed_m_s=0.05"]
+    assert list(par["reused"]) == ["geometry+flow+dem"] * 2
+    assert list(par["ran"]) == ["post", "post"]
+    assert (par["error"] == "").all()
+    # The same DEM records: the study counts every recorded bank contact.
+    np.testing.assert_array_equal(par["impact_count"], table["impact_count"])
+    # The post stage a worker ran is the one this process runs.
+    vdir = run / "study" / Variant(tuple(
+        f"{k}={v[0]}" for k, v in vary.items())).dirname
+    before = json.loads((vdir / "post" / "summary.json").read_text())
+    pipeline.run(vdir, force=("post",))
+    after = json.loads((vdir / "post" / "summary.json").read_text())
+    for key in ("impacts", "eroded_mass_kg", "width", "outer_bank"):
+        assert after[key] == before[key], key
+    # The stricter filter keeps fewer of them.
+    assert 0 < after["impacts"]["left"] + after["impacts"]["right"] < par["impact_count"].iloc[0]
+
+
+def test_run_study_refuses_a_bad_job_count(tmp_path: Path) -> None:
+    run = _case_only_run(tmp_path)
+    with pytest.raises(CaseError, match="--jobs"):
+        run_study(run, {"dem.seed": ["1"]}, jobs=0)
+
+
+def test_sensitivity_needs_the_ensemble_first(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    from coupler.cli import main
+
+    run = _case_only_run(tmp_path)
+    assert main(["study", str(run), "--sensitivity", "--jobs", "2"]) != 0
+    err = capsys.readouterr().err
+    assert "ensemble" in err and "Traceback" not in err
+    assert not (run / "study").exists()
+
+
 for _test in (test_results_csv_columns_and_reference, test_speedups_follow_wall_times,
-              test_flow_stage_is_reused_and_recorded, test_second_study_reruns_nothing):
+              test_flow_stage_is_reused_and_recorded, test_second_study_reruns_nothing,
+              test_variants_run_two_at_a_time_match_one_at_a_time):
     for _mark in SOLVERS:
         _mark(_test)

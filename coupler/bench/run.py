@@ -6,10 +6,14 @@ Sections (each can be chosen with ``python -m coupler.bench SECTION ...``):
 * ``post``     -- parse and post-process 10^6 impacts
 * ``flow``     -- each flow model at three mesh sizes, error against the finest
 * ``dem``      -- DEM particle-steps per second, drag-coupling and impact-recording
-  overhead ratios
+  overhead ratios, and two seeds on two cores against one seed on one
 * ``study``    -- the standard speed/error study on a short flume
-* ``pipeline`` -- the default case end to end, wall time per stage
+* ``pipeline`` -- the default case end to end, wall time per stage, and what it
+  would cost at quartz stiffness (projected)
 * ``scaling``  -- strong scaling of the flow stage, np = 1 against np = 2
+
+After the sections, a ``goals`` table puts the five speed goals of the project
+(docs/BENCHMARKS.md) next to what this run measured, with the load average.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import tempfile
 import time
@@ -24,7 +29,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from coupler.bench import dem, flow, post, sampler
+from coupler.bench import dem, flow, post, sampler, seeds
 from coupler.contracts.field import read_field
 from coupler.resources import cases_dir
 from coupler.study import standard_study
@@ -72,7 +77,12 @@ def bench_flow(workdir: Path | None = None) -> list[dict[str, Any]]:
 
 
 def bench_dem(workdir: Path | None = None) -> list[dict[str, Any]]:
-    return list(dem.bench_dem(workdir))
+    rows = list(dem.bench_dem(workdir))
+    try:
+        rows.extend(seeds.bench_seeds(workdir))
+    except Exception as exc:  # the ratios above stand without it
+        rows.append({"scene": "seeds", "error": f"{type(exc).__name__}: {exc}"})
+    return rows
 
 
 def bench_study(workdir: Path | None = None) -> list[dict[str, Any]]:
@@ -92,6 +102,7 @@ def bench_pipeline(case: Path = CASES / "mishra2016.toml") -> list[dict[str, Any
         rows += [{"stage": st, "wall_s": r["wall_s"]} for st, r in results.items()
                  if st != "geometry"]
         rows.append({"stage": "total", "wall_s": sum(r["wall_s"] for r in rows)})
+        rows.append({"stage": "quartz (projected, np = 1)", **seeds.quartz_projection(run)})
         return rows
 
 
@@ -189,6 +200,50 @@ SECTIONS: dict[str, Callable[..., list[dict[str, Any]]]] = {
 _WITH_WORKDIR = ("flow", "dem", "study", "scaling")
 
 
+def _row(rows: list[dict[str, Any]] | None, **match: Any) -> dict[str, Any]:
+    for r in rows or []:
+        if all(r.get(k) == v for k, v in match.items()):
+            return r
+    return {}
+
+
+def goals(everything: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """The five speed goals against what the sections of this run measured.
+
+    A goal whose section did not run reads "not measured"; the ensemble's and the
+    quartz run's times are projections from measured rows, and say so.
+    """
+    dem_r = _row(everything.get("dem"), scene="flowing", mode="ratios")
+    seed_r = next((r for r in everything.get("dem", []) if "two_seeds_over_one" in r), {})
+    post_r = _row(everything.get("post"))
+    pipe = {r.get("stage"): r for r in everything.get("pipeline", [])}
+    quartz = pipe.get("quartz (projected, np = 1)", {})
+    total = pipe.get("total", {}).get("wall_s")
+    ensemble = None
+    if total is not None and seed_r.get("two_seeds_over_one") is not None:
+        upstream = sum(pipe.get(st, {}).get("wall_s", 0.0) for st in ("geometry", "flow"))
+        # 4 seeds on 2 cores: two rounds of two seeds side by side.
+        ensemble = upstream + 2.0 * (total - upstream) * seed_r["two_seeds_over_one"]
+    rows = [
+        ("1 DEM production / bare (flowing scene)", dem_r.get("production_over_bare"),
+         "<= 1.15", 1.15, "measured"),
+        ("2 two seeds on two cores / one seed", seed_r.get("two_seeds_over_one"),
+         "<= 1.15", 1.15, "measured"),
+        ("3a make run, one seed (s)", total, "<= 300", 300.0, "measured"),
+        ("3b ensemble, 4 seeds, --jobs 2 (s)", ensemble, "<= 600", 600.0,
+         "projected from 3a and goal 2"),
+        ("4 post, 1e6 impacts (s)", post_r.get("total_s"), "<= 2", 2.0, "measured"),
+        ("5 quartz reference, 12 s (s)", quartz.get("quartz_wall_np1_s"), "<= 3600", 3600.0,
+         "projected from 3a's steps/s"),
+    ]
+    load = os.getloadavg()
+    return [{"goal": g, "value": v, "target": t,
+             "met": (None if v is None else bool(v <= lim)),
+             "how": how if v is not None else "not measured (section not run)",
+             "load_1_5_15": f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"}
+            for g, v, t, lim, how in rows]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the chosen benchmark sections (default: all) and print their tables."""
     ap = argparse.ArgumentParser(prog="python -m coupler.bench", description=__doc__)
@@ -213,6 +268,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         everything[name] = rows
         print(_table(rows, f"== {name} ({time.perf_counter() - t0:.0f} s) =="))
         print(flush=True)
+    everything["goals"] = goals(everything)
+    print(_table(everything["goals"], "== goals =="))
     if args.json:
         args.json.write_text(json.dumps(everything, indent=2, default=str))
     return 0

@@ -88,7 +88,8 @@ def test_sensitivity_report_from_a_study_and_its_ensemble(tmp_path: Path) -> Non
     (run / "ensemble").mkdir()
     (run / "ensemble" / "summary.json").write_text(json.dumps({"headline": NOISE}))
     points = sensitivity_points()
-    assert len(points) == 7 and "flow.model=rans3d" in points
+    n = len(points)
+    assert n == 9 and "flow.model=rans3d" in points and "dem.turbulence=random-walk" in points
     floor_w = T975_3 * math.sqrt(2) * 1e-4
     for k, name in enumerate(points):
         post = run / "study" / name / "post"
@@ -98,7 +99,7 @@ def test_sensitivity_report_from_a_study_and_its_ensemble(tmp_path: Path) -> Non
             _summary(1e-3 + 0.5 * k * floor_w, 0.0, 0.6)))
     table = sensitivity_report(run)
     assert list(table["setting"]) == list(points)[::-1]
-    assert table["z_max_width_m"].tolist() == pytest.approx([0.5 * k for k in range(7)][::-1])
-    assert table["resolved_max_width_m"].tolist() == [True] * 4 + [False] * 3
+    assert table["z_max_width_m"].tolist() == pytest.approx([0.5 * k for k in range(n)][::-1])
+    assert table["resolved_max_width_m"].tolist() == [True] * (n - 3) + [False] * 3
     assert (run / "study" / "tornado.png").read_bytes()[:4] == b"\x89PNG"
-    assert len(pd.read_csv(run / "study" / "sensitivity.csv")) == 7
+    assert len(pd.read_csv(run / "study" / "sensitivity.csv")) == n

@@ -1,0 +1,103 @@
+"""Both cores busy: two seeds at once against one alone, and the quartz projection.
+
+:func:`bench_seeds` times the DEM and post stages of a short version of the default
+case (:data:`SEED_OVERRIDES`) the way ``coupler ensemble --jobs 2`` runs them: each
+seed in its own spawned interpreter calling :func:`coupler.pipeline.run`.  First one
+seed alone, then two other seeds side by side; ``two_seeds_over_one`` is the pair's
+wall time over the single seed's (the goal: <= 1.15, i.e. the second core gives at
+least 1.74 seeds per unit of time).  Memory bandwidth and the shared cache are what
+can make it exceed 1.
+
+:func:`quartz_projection` is what the default case would cost at quartz stiffness
+(``dem.grain_youngs_modulus_pa = grain.youngs_modulus_pa``, dt = T/30): its step
+count from the contact mechanics, at the steps per second a finished default run
+measured, on one rank and, assuming ideal strong scaling, on 32.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+from coupler import ensemble, pipeline
+from coupler.case import contact
+from coupler.case.config import load_case
+from coupler.resources import cases_dir
+
+__all__ = ["SEED_OVERRIDES", "bench_seeds", "quartz_projection"]
+
+SEED_OVERRIDES: tuple[str, ...] = (
+    "meta.name=bench-seeds", "dem.spinup_s=0.5", "dem.duration_s=1.0",
+    "dem.checkpoint_interval_s=1.0",
+)
+"""The default case, prefilled, with a fixed 0.5 s spin-up and 1 s recorded."""
+
+
+def _time_seed(vdir: str) -> dict[str, Any]:
+    """Worker: rerun one seed's DEM and post stages; their wall time."""
+    t0 = time.perf_counter()
+    pipeline.run(Path(vdir), force=("dem", "post"))
+    return {"dir": vdir, "wall_s": time.perf_counter() - t0}
+
+
+def bench_seeds(workdir: str | Path | None = None) -> list[dict[str, Any]]:
+    """One seed alone, then two seeds at once, each in its own process.
+
+    Args:
+        workdir: Where the run is kept (geometry and flow are reused next time).
+
+    Returns:
+        One row: ``one_seed_wall_s``, ``two_seeds_wall_s`` (the later of the two),
+        ``two_seeds_over_one`` and the load averages before each.
+    """
+    root = Path(workdir) if workdir is not None else (
+        Path(tempfile.gettempdir()) / "coupler-bench")
+    run = root / "bench-seeds"
+    if not (run / "case.toml").exists():
+        pipeline.create_run(cases_dir() / "mishra2016.toml", run, overrides=SEED_OVERRIDES)
+    dirs = [str(d) for d in ensemble.prepare(run, 3)]
+    ctx = multiprocessing.get_context("spawn")
+    load1 = os.getloadavg()[0]
+    with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+        one = pool.submit(_time_seed, dirs[0]).result()["wall_s"]
+    load2 = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=2, mp_context=ctx) as pool:
+        pair = [f.result()["wall_s"] for f in [pool.submit(_time_seed, d) for d in dirs[1:]]]
+    two = time.perf_counter() - t0
+    steps = json.loads((Path(dirs[0]) / "dem" / "summary.json").read_text())["steps"]
+    return [{"scene": "default flume, 0.5 s spin-up + 1 s", "dem_steps": steps,
+             "one_seed_wall_s": one, "two_seeds_wall_s": two,
+             "two_seeds_each_s": max(pair), "two_seeds_over_one": two / one,
+             "target": 1.15, "load_1min_before_one": load1,
+             "load_1min_before_two": load2}]
+
+
+def quartz_projection(run_dir: str | Path) -> dict[str, Any]:
+    """DEM cost of ``run_dir``'s case at quartz stiffness, from its measured steps per second.
+
+    Raises:
+        RunError: ``run_dir`` has no finished DEM stage.
+    """
+    run = Path(run_dir)
+    summary = pipeline.read_json(run / "dem" / "summary.json")
+    if summary is None:
+        raise pipeline.RunError(f"{run} has no finished DEM stage")
+    case = pipeline.load_run_case(run)
+    quartz = load_case(run / "case.toml",
+                       (f"dem.grain_youngs_modulus_pa={case.grain.youngs_modulus_pa!r}",))
+    dt_q = contact.contact_parameters(quartz).dt
+    simulated = float(summary["simulated_s"])
+    steps = simulated / dt_q
+    rate = float(summary["steps_per_s"])
+    return {"simulated_s": simulated, "dt_default_s": float(summary["dt_s"]),
+            "dt_quartz_s": dt_q, "quartz_steps": steps,
+            "steps_over_default": steps / float(summary["steps"]),
+            "default_steps_per_s": rate, "quartz_wall_np1_s": steps / rate,
+            "quartz_wall_np32_ideal_s": steps / rate / 32.0, "target_s": 3600.0}

@@ -1,0 +1,63 @@
+"""coupler.bench.seeds and the goals table of ``make bench`` (no solver, no timing)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from coupler import pipeline
+from coupler.bench.run import goals
+from coupler.bench.seeds import quartz_projection
+from coupler.case.config import case_to_toml, load_case
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _run(tmp_path: Path, summary: dict[str, float] | None) -> Path:
+    run = tmp_path / "run"
+    (run / "dem").mkdir(parents=True)
+    (run / "case.toml").write_text(case_to_toml(load_case(ROOT / "cases" / "mishra2016.toml")))
+    if summary is not None:
+        (run / "dem" / "summary.json").write_text(json.dumps(summary))
+    return run
+
+
+def test_quartz_projection_uses_the_quartz_contact_time(tmp_path: Path) -> None:
+    run = _run(tmp_path, {"simulated_s": 12.0, "dt_s": 3.8e-6, "steps": 3.16e6,
+                          "steps_per_s": 4000.0})
+    q = quartz_projection(run)
+    # SOLVER-NOTES' contact-time table: 2.9 us for 0.74 mm quartz grains; dt = T/30.
+    assert q["dt_quartz_s"] == pytest.approx(2.9e-6 / 30.0, rel=0.02)
+    assert q["quartz_steps"] == pytest.approx(12.0 / q["dt_quartz_s"])
+    assert q["quartz_wall_np1_s"] == pytest.approx(q["quartz_steps"] / 4000.0)
+    assert q["quartz_wall_np32_ideal_s"] == pytest.approx(q["quartz_wall_np1_s"] / 32.0)
+
+
+def test_quartz_projection_needs_a_finished_dem(tmp_path: Path) -> None:
+    with pytest.raises(pipeline.RunError, match="no finished DEM"):
+        quartz_projection(_run(tmp_path, None))
+
+
+def test_goals_read_the_sections_and_project_the_ensemble() -> None:
+    everything = {
+        "dem": [{"scene": "flowing", "mode": "ratios", "production_over_bare": 1.6},
+                {"scene": "seeds", "two_seeds_over_one": 1.1}],
+        "post": [{"total_s": 1.5}],
+        "pipeline": [{"stage": "geometry", "wall_s": 1.0}, {"stage": "flow", "wall_s": 59.0},
+                     {"stage": "dem", "wall_s": 230.0}, {"stage": "post", "wall_s": 10.0},
+                     {"stage": "total", "wall_s": 300.0},
+                     {"stage": "quartz (projected, np = 1)", "quartz_wall_np1_s": 3.3e4}],
+    }
+    rows = {r["goal"][:2]: r for r in goals(everything)}
+    assert rows["1 "]["value"] == 1.6 and rows["1 "]["met"] is False
+    assert rows["2 "]["value"] == 1.1 and rows["2 "]["met"] is True
+    assert rows["3a"]["value"] == 300.0 and rows["3a"]["met"] is True
+    # Upstream once, then two rounds of two seeds side by side.
+    assert rows["3b"]["value"] == pytest.approx(60.0 + 2.0 * 240.0 * 1.1)
+    assert rows["4 "]["met"] is True
+    assert rows["5 "]["met"] is False
+    only_post = {r["goal"][:2]: r for r in goals({"post": [{"total_s": 2.5}]})}
+    assert only_post["4 "]["met"] is False
+    assert only_post["1 "]["value"] is None and "not measured" in only_post["1 "]["how"]
