@@ -52,6 +52,7 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import re
 import resource
 import tempfile
 import time
@@ -74,7 +75,7 @@ from coupler.stages.dem.impacts import (
     wall_contact_count,
 )
 
-__all__ = ["GRAINS", "MODES", "SCENES", "bench_dem"]
+__all__ = ["GRAINS", "LEVERS", "MODES", "SCENES", "bench_dem", "bench_levers", "loop_breakdown"]
 
 CASES = cases_dir()
 FEED_RUN_S = 2.0
@@ -120,6 +121,8 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
     with liggghts.Liggghts(out) as lmp:
         lmp.file(out / p["first_input"])
         lmp.file(out / "in.model")
+        for line in p.get("extra", ()):  # the LIGGGHTS levers of bench_levers
+            lmp.command(line)
         lmp.command("unfix ins")
         _place_grains(lmp, p)
         if mode.startswith("bare"):
@@ -171,10 +174,16 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
         natoms1 = lmp.natoms()
         order = np.argsort(lmp.atom_ids())
         state = np.concatenate([lmp.atom_array("x")[order], lmp.atom_array("v")[order]])
+        if p.get("breakdown"):
+            # LIGGGHTS prints its Pair/Neigh/Comm/Outpt/Other split after a run with
+            # post yes; the parent reads it from the log.  After the state above, so
+            # that every lever is compared after the same steps.
+            lmp.command(f"run {int(p['breakdown'])} pre no post yes")
     return {"mode": mode, "grains": 0.5 * (natoms0 + natoms1), "grains_start": natoms0,
             "steps": steps, "wall_s": wall, "cpu_s": cpu, "impacts": sampled,
             "contact_rows": rows / max(1, n // k) if mode.endswith("_recording") else None,
             "state": hashlib.sha256(state.tobytes()).hexdigest()[:16],
+            "x_final": state.tolist() if p.get("return_state") else None,
             "drag_refresh_s": drag.time_s if drag is not None else 0.0}
 
 
@@ -310,3 +319,83 @@ def _time_modes(payload: dict[str, Any], out: Path, scene: str, repeats: int, k:
 def _children_cpu() -> float:
     ru = resource.getrusage(resource.RUSAGE_CHILDREN)
     return float(ru.ru_utime + ru.ru_stime) if math.isfinite(ru.ru_utime) else math.nan
+
+
+LEVERS: dict[str, tuple[str, ...]] = {
+    "baseline: skin d, check every step": (),
+    "skin d/2": ("neighbor {half_d} bin", "neigh_modify delay 0 binsize {binsize}"),
+    "skin 2 d": ("neighbor {two_d} bin", "neigh_modify delay 0 binsize {binsize}"),
+    "neighbour check every 5 steps": ("neigh_modify delay 0 every 5 check yes binsize {binsize}",),
+    "atom_modify sort 1000": ("atom_modify sort 1000 0.0",),
+    "communicate single vel no": ("communicate single vel no",),
+}
+"""The cheap LIGGGHTS settings tried on the production loop (``drag_recording``) of the
+flowing scene; ``{half_d}``, ``{two_d}`` and ``{binsize}`` are filled from the case.
+``atom_modify sort 0 0`` and ``communicate single vel yes`` are the production
+settings (templates/liggghts/flume_box.in)."""
+
+_BREAKDOWN_RE = re.compile(r"^(Pair|Neigh|Comm|Outpt|Other)\s+time \(%\) = (\S+) \((\S+)\)")
+
+
+def loop_breakdown(log_text: str) -> dict[str, float]:
+    """The last ``Pair/Neigh/Comm/Outpt/Other time (%)`` split of a LIGGGHTS log, in %."""
+    out: dict[str, float] = {}
+    for line in log_text.splitlines():
+        m = _BREAKDOWN_RE.match(line.strip())
+        if m:
+            out[f"{m.group(1).lower()}_pct"] = float(m.group(3))
+    return out
+
+
+def bench_levers(workdir: str | Path | None = None, *, measure_steps: int = MEASURE_STEPS,
+                 repeats: int = REPEATS) -> list[dict[str, Any]]:
+    """Each of :data:`LEVERS` on the flowing scene's production loop, against the baseline.
+
+    Returns:
+        One row per lever: CPU and wall time per step (fastest of ``repeats``),
+        ``cpu_over_baseline``, ``max_dx_over_d`` (largest final position difference
+        from the baseline, in grain diameters: 0 when the lever does not change the
+        arithmetic) and the baseline's LIGGGHTS time split.
+    """
+    root = Path(workdir) if workdir is not None else (
+        Path(tempfile.gettempdir()) / "coupler-bench")
+    payload = _scene_payload(root, "flowing", GRAINS, measure_steps)
+    out = Path(payload["out_dir"])
+    d = 2.0 * payload["radius"]
+    fill = {"half_d": repr(0.5 * d), "two_d": repr(2.0 * d), "binsize": repr(max(0.02, 4.0 * d))}
+    best: dict[str, dict[str, Any]] = {}
+    split: dict[str, float] = {}
+    for _ in range(max(1, repeats)):
+        for name, lines in LEVERS.items():
+            first = name.startswith("baseline")
+            load = os.getloadavg()[0]
+            res = liggghts.run_in_child(_worker, {
+                **payload, "mode": "drag_recording", "return_state": True,
+                "extra": [ln.format(**fill) for ln in lines],
+                "breakdown": payload["coupling_steps"] * 20 if first and not split else 0,
+            }, out)
+            if first and not split:
+                split = loop_breakdown((out / liggghts.LOG_NAME).read_text(errors="replace"))
+            res["load_1min"] = load
+            prev = best.get(name)
+            if prev is None:
+                best[name] = res
+            else:
+                for key in ("wall_s", "cpu_s"):
+                    prev[key] = min(prev[key], res[key])
+                prev["load_1min"] = max(prev["load_1min"], load)
+    base = best[next(iter(LEVERS))]
+    x0 = np.asarray(base["x_final"])
+    rows = []
+    for name, res in best.items():
+        x = np.asarray(res["x_final"])
+        dx = (float(np.abs(x[: len(x) // 2] - x0[: len(x0) // 2]).max() / d)
+              if x.shape == x0.shape else math.nan)
+        rows.append({"lever": name, "steps": res["steps"], "grains": res["grains"],
+                     "cpu_us_per_step": 1e6 * res["cpu_s"] / res["steps"],
+                     "wall_us_per_step": 1e6 * res["wall_s"] / res["steps"],
+                     "cpu_over_baseline": res["cpu_s"] / base["cpu_s"],
+                     "max_dx_over_d": dx, "same_grains": x.shape == x0.shape,
+                     "load_1min_max": res["load_1min"], "repeats": repeats})
+    rows[0].update(split)
+    return rows

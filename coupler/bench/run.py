@@ -7,6 +7,8 @@ Sections (each can be chosen with ``python -m coupler.bench SECTION ...``):
 * ``flow``     -- each flow model at three mesh sizes, error against the finest
 * ``dem``      -- DEM particle-steps per second, drag-coupling and impact-recording
   overhead ratios, and two seeds on two cores against one seed on one
+* ``levers``   -- cheap LIGGGHTS settings (skin, neighbour checks, sorting,
+  communication) on the production loop, with LIGGGHTS' own time split
 * ``study``    -- the standard speed/error study on a short flume
 * ``pipeline`` -- the default case end to end, wall time per stage, and what it
   would cost at quartz stiffness (projected)
@@ -83,6 +85,10 @@ def bench_dem(workdir: Path | None = None) -> list[dict[str, Any]]:
     except Exception as exc:  # the ratios above stand without it
         rows.append({"scene": "seeds", "error": f"{type(exc).__name__}: {exc}"})
     return rows
+
+
+def bench_levers(workdir: Path | None = None) -> list[dict[str, Any]]:
+    return dem.bench_levers(workdir)
 
 
 def bench_study(workdir: Path | None = None) -> list[dict[str, Any]]:
@@ -191,13 +197,14 @@ SECTIONS: dict[str, Callable[..., list[dict[str, Any]]]] = {
     "post": bench_post,
     "flow": bench_flow,
     "dem": bench_dem,
+    "levers": bench_levers,
     "study": bench_study,
     "pipeline": bench_pipeline,
     "scaling": bench_scaling,
 }
 
 
-_WITH_WORKDIR = ("flow", "dem", "study", "scaling")
+_WITH_WORKDIR = ("flow", "dem", "levers", "study", "scaling")
 
 
 def _row(rows: list[dict[str, Any]] | None, **match: Any) -> dict[str, Any]:

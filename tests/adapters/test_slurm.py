@@ -13,8 +13,6 @@ from __future__ import annotations
 
 import json
 import re
-import shlex
-import shutil
 import subprocess
 import sys
 import time
@@ -22,52 +20,15 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from adapters.slurm_helpers import command, directives, fake_tools, make_run, wait_for
 
 from coupler import cli, pipeline
 from coupler.adapters import slurm
-from coupler.case.config import case_to_toml, load_case
 from coupler.errors import SolverError
 
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "cases" / "smoke.toml"
 DATA = Path(__file__).resolve().parents[1] / "data" / "slurm"
-
-
-def make_run(parent: Path, *, geometry_done: bool = True) -> Path:
-    """A run directory with a resolved case and, optionally, a finished geometry stage.
-
-    The geometry stage is marked done through the pipeline's own bookkeeping so that
-    these tests do not need gmsh.
-    """
-    run = parent / "run"
-    run.mkdir()
-    case = load_case(SMOKE)
-    (run / "case.toml").write_text(case_to_toml(case))
-    if geometry_done:
-        key = pipeline.stage_keys(case, run)["geometry"]
-        (run / "geometry").mkdir()
-        (run / "geometry" / pipeline.STAGE_FILE).write_text(json.dumps(
-            {"key": key, "state": "done", "output_id": "test", "wall_s": 0.0}))
-    return run
-
-
-def directives(text: str) -> dict[str, list[str]]:
-    """``#SBATCH`` options of a script as sbatch reads them (up to the first command)."""
-    out: dict[str, list[str]] = {}
-    for line in text.splitlines()[1:]:
-        if line.strip() and not line.startswith("#"):
-            break
-        if line.startswith("#SBATCH "):
-            opt, _, value = line.removeprefix("#SBATCH ").partition("=")
-            out.setdefault(opt, []).append(value)
-    return out
-
-
-def command(text: str) -> list[str]:
-    """The argv of the line that runs coupler, split as the shell splits it."""
-    lines = [ln for ln in text.splitlines() if "coupler.cli" in ln]
-    assert len(lines) == 1, lines
-    return shlex.split(lines[0])
 
 
 # -- script writer -------------------------------------------------------------------
@@ -186,21 +147,6 @@ def test_cli_dry_run_prints_every_script(tmp_path: Path, capsys: pytest.CaptureF
 
 
 # -- submission with stand-in Slurm commands ------------------------------------------
-
-
-def fake_tools(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-               scripts: dict[str, str]) -> Path:
-    """Put stand-in executables on PATH; each appends its argv to ``calls.log``."""
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
-    calls = tmp_path / "calls.log"
-    calls.touch()
-    for name, body in scripts.items():
-        path = bin_dir / name
-        path.write_text(f'#!/bin/sh\necho "{name} $*" >> "{calls}"\n{body}\n')
-        path.chmod(0o755)
-    monkeypatch.setenv("PATH", f"{bin_dir}:/usr/bin:/bin")
-    return calls
 
 
 def test_submit_chains_jobs_with_afterok(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -327,24 +273,6 @@ def test_states_without_slurm_or_submission(tmp_path: Path,
 # -- real Slurm -------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def real_slurm() -> None:
-    """Skip unless a Slurm controller answers and has a usable node."""
-    for tool in ("sbatch", "sinfo", "squeue", "scontrol"):
-        if shutil.which(tool) is None:
-            pytest.skip(f"{tool} not found (.ci/slurm-setup.sh installs and starts Slurm)")
-    try:
-        res = subprocess.run(["sinfo", "-h", "-o", "%T"], capture_output=True, text=True,
-                             timeout=20, check=False)
-    except subprocess.TimeoutExpired:
-        pytest.skip("slurmctld does not respond within 20 s")
-    if res.returncode != 0:
-        pytest.skip(f"slurmctld does not respond: {res.stderr.strip()[:200]}")
-    usable = {"idle", "mixed", "allocated", "completing"}
-    if not usable & set(res.stdout.split()):
-        pytest.skip(f"no usable Slurm node (states: {res.stdout.split()})")
-
-
 def stand_in(sleep_s: dict[str, float], fail: str = "") -> Callable[..., list[str]]:
     """A job command for each stage: sleep, then `coupler status RUN` (or fail)."""
     code = ("import sys, time; time.sleep(float(sys.argv[1])); "
@@ -356,14 +284,6 @@ def stand_in(sleep_s: dict[str, float], fail: str = "") -> Callable[..., list[st
                 "fail" if stage == fail else stage]
 
     return argv
-
-
-def wait_for(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
-    t_end = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > t_end:
-            pytest.fail(f"timed out after {timeout_s:.0f} s waiting for {what}")
-        time.sleep(0.5)
 
 
 def requeue(run: Path, stage: str, job_id: str) -> None:

@@ -15,13 +15,11 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from adapters.test_slurm import command, directives, fake_tools, make_run, real_slurm, wait_for
+from adapters.slurm_helpers import command, directives, fake_tools, make_run, wait_for
 
 from coupler import cli, pipeline
 from coupler.adapters import slurm
 from coupler.case.config import load_case
-
-__all__ = ["real_slurm"]  # the fixture, imported for the real-Slurm tests
 
 
 def mark_done(run: Path, stage: str) -> None:
