@@ -303,6 +303,7 @@ def run(
     error_cls: type[SolverError] = FlowError,
     stage: str = "flow",
     timeout_s: float | None = None,
+    progress_unit: str = "iterations",
 ) -> RunResult:
     """Run one OpenFOAM utility or solver in ``case_dir``.
 
@@ -325,6 +326,8 @@ def run(
         error_cls: Error type to raise (``MeshError`` for mesh utilities).
         stage: ``Progress.stage`` of the reports.
         timeout_s: Stop and raise after this wall time.
+        progress_unit: ``Progress.unit`` of the ``Time = `` count: iterations for a
+            steady solver, simulated seconds for a transient one.
 
     Returns:
         The :class:`RunResult`.
@@ -338,6 +341,7 @@ def run(
         "log_name": log_name, "progress": progress, "max_iterations": max_iterations,
         "residual_bound": residual_bound, "require_convergence": require_convergence,
         "error_cls": error_cls, "stage": stage, "timeout_s": timeout_s,
+        "progress_unit": progress_unit,
     }
     if nprocs <= 1:
         return _run_process(case_dir, [str(a) for a in argv], **kwargs)
@@ -365,6 +369,7 @@ def _run_process(
     error_cls: type[SolverError] = FlowError,
     stage: str = "flow",
     timeout_s: float | None = None,
+    progress_unit: str = "iterations",
 ) -> RunResult:
     name = log_name or f"log.{_utility_name(args)}"
     log_path = case_dir / name
@@ -385,7 +390,7 @@ def _run_process(
         metrics["wall_s"] = time.monotonic() - t0
         progress(Progress(stage=stage, done=parser.iteration,
                           total=float(max_iterations) if max_iterations else None,
-                          unit="iterations", message=message, metrics=metrics))
+                          unit=progress_unit, message=message, metrics=metrics))
 
     env = foam_env()
     # OpenFOAM warns on every start when PWD disagrees with the real cwd.
@@ -490,6 +495,7 @@ def run_solver(
     max_iterations: int | None = None,
     residual_bound: float = 1.0e3,
     timeout_s: float | None = None,
+    progress_unit: str = "iterations",
 ) -> RunResult:
     """Run a solver serially or on ``nprocs`` ranks (see :func:`run`).
 
@@ -500,7 +506,7 @@ def run_solver(
         raise ValueError(f"solver name {solver!r} is not a plain name")
     return run(case_dir, [solver], nprocs=nprocs, progress=progress,
                max_iterations=max_iterations, residual_bound=residual_bound,
-               timeout_s=timeout_s)
+               timeout_s=timeout_s, progress_unit=progress_unit)
 
 
 # -- mesh ----------------------------------------------------------------------------

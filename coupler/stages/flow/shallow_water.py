@@ -380,8 +380,10 @@ def solve_shallow_water(
         start_dir = _times(case_dir)[-1][1]
         if not (start_dir / "URef").is_file():
             shutil.copy(case_dir / "0" / "URef", start_dir / "URef")
+        # A transient solver's "Time = " lines are simulated seconds, not iterations.
         result = openfoam.run_solver(case_dir, "rhoPimpleFoam", nprocs=nprocs,
-                                     progress=progress, residual_bound=1.0e30)
+                                     progress=progress, residual_bound=1.0e30,
+                                     progress_unit="simulated s")
         wall += result.wall_s
         # Written times with a depth field (in parallel only the latest time of each
         # run is reconstructed, so the two compared are one chunk apart).

@@ -268,8 +268,9 @@ def swe_run(tmp_path_factory: pytest.TempPathFactory) -> tuple:
     case = load_case(CASE, SMALL_MEANDER)
     run = tmp_path_factory.mktemp("swe")
     build_geometry(case, run / "geometry")
-    summary = run_flow(case, run / "geometry", run / "flow")
-    return case, run / "flow", summary
+    reports: list = []
+    summary = run_flow(case, run / "geometry", run / "flow", progress=reports.append)
+    return case, run / "flow", summary, reports
 
 
 @pytest.mark.openfoam
@@ -277,7 +278,11 @@ def swe_run(tmp_path_factory: pytest.TempPathFactory) -> tuple:
 def test_shallow_water_stage_outputs(swe_run: tuple) -> None:
     from coupler.adapters import openfoam
 
-    case, out, summary = swe_run
+    case, out, summary, reports = swe_run
+    # The transient solver counts simulated seconds, up to the time it settled at.
+    solver = [r for r in reports if r.unit == "simulated s"]
+    assert solver and not [r for r in reports if r.unit == "iterations"]
+    assert 0.0 < solver[-1].done <= case.flow.max_simulated_s
     hyd = uniform_flow(case)
     assert summary["model"] == "shallow-water"
     assert summary["sidewall_friction"] == "hydraulic-radius"
