@@ -174,11 +174,12 @@ def stage_inputs(case: Case, stage: str) -> dict[str, dict[str, Any]]:
     return out
 
 
-STAGE_CODE_VERSIONS: dict[str, int] = {"dem": 3, "post": 1}
+STAGE_CODE_VERSIONS: dict[str, int] = {"dem": 3, "post": 2}
 """Raised when a stage's code gives different results for the same inputs, so that
 finished stages of older code count as stale (dem 2: seed windows, coarse bed;
 dem 3: 2 cm neighbour bins, which reorder the contact sums; post 1: T_s is the
-recording window, bins no grain reached are NaN, the claims table)."""
+recording window, bins no grain reached are NaN, the claims table; post 2: the
+trend of the bend peaks)."""
 
 
 def template_hash(case: Case, stage: str) -> str:

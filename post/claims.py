@@ -9,6 +9,13 @@ without data (NaN: no grain reached them) are left out.
 * ``width_trend_<bank>`` (``both``, ``left``, ``right``, ``max``): slope of the
   least-squares line of the erosion width (case's method) against s (m per m);
   expected > 0 ("erosion width increases from upstream to downstream").
+* ``width_peak_trend``: slope of the line through the erosion peaks, one per apex: the
+  largest max-of-banks width in ``(apex + wavelength/8, apex + wavelength/2]``
+  against the apex's s (m per m); expected > 0.  The same claim read as the paper
+  shows it (the peaks grow from bend to bend).  The sine-generated meander has an
+  apex where it starts, right where the fed grains first land; the window starts an
+  eighth of a wavelength after the apex, so that the landing bins cannot be a peak
+  (on the default case the peaks lie 0.39 wavelengths after their apexes).
 * ``speed_trend``: slope of the line of the mean grain speed per bin against s
   ((m/s) per m); expected > 0 ("the mean particle speed increases along the channel").
 * ``speed_bend_drop``: mean over the bend bins (centre within ``wavelength / 8`` of
@@ -59,6 +66,8 @@ CLAIMS: dict[str, tuple[str, int, str, float, str]] = {
                           1e3, "mm/m"),
     "width_trend_max": ("erosion width increases downstream (maximum of the banks)", 1,
                         "m/m", 1e3, "mm/m"),
+    "width_peak_trend": ("erosion width increases downstream (the peak after each apex)", 1,
+                         "m/m", 1e3, "mm/m"),
     "speed_trend": ("mean particle speed increases along the channel", 1, "(m/s)/m",
                     1e3, "(mm/s)/m"),
     "speed_bend_drop": ("the speed drops in the bends", -1, "m/s", 1e3, "mm/s"),
@@ -69,6 +78,9 @@ CLAIMS: dict[str, tuple[str, int, str, float, str]] = {
 }
 _DEFINITIONS = {
     "width_trend": "slope of the linear fit of the {bank} width against s, meander reach",
+    "width_peak_trend": "slope of the linear fit of the largest max-of-banks width in "
+                        "(apex + wavelength/8, apex + wavelength/2] against the apex's s, "
+                        "apexes in the meander reach",
     "speed_trend": "slope of the linear fit of the mean grain speed per bin against s, "
                    "meander reach",
     "speed_bend_drop": "mean speed of the bend bins (|s - apex| <= wavelength/8) minus "
@@ -84,6 +96,7 @@ _BASIS = {
     "welch": "within-run: Welch standard error of the difference of bin means "
              "(correlated bins, so too narrow)",
     "apexes": "within-run: spread over the apexes (apexes-1 dof)",
+    "peaks": "within-run: standard error of the slope through the peaks (apexes-2 dof)",
 }
 
 
@@ -186,6 +199,16 @@ def run_claims(
         slope, se, dof, n = _slope(s, width[bank].to_numpy(float), reach)
         out.append(_entry(f"width_trend_{bank}", slope, se, dof, _BASIS["slope"], bins=n))
     a_in, crossings = _windows(apexes, reach)
+    wmax = width["max"].to_numpy(float)
+    peak_s, peak_w = [], []
+    for apex in a_in:
+        m = (s > apex + wavelength / 8) & (s <= apex + wavelength / 2) & np.isfinite(wmax)
+        if m.any():
+            peak_s.append(float(apex))
+            peak_w.append(float(wmax[m].max()))
+    slope, se, dof, n = _slope(np.asarray(peak_s), np.asarray(peak_w), reach)
+    out.append(_entry("width_peak_trend", slope, se, dof, _BASIS["peaks"], apexes=n,
+                      peaks_m=peak_w, apexes_m=peak_s))
     if speed is not None:
         ss = speed["s_mid_m"].to_numpy(float)
         u = speed["mean_speed_m_s"].to_numpy(float)

@@ -58,6 +58,14 @@ def _width(bank: str, *path: str) -> Callable[[dict[str, Any]], float | None]:
     return get
 
 
+def _claim(cid: str) -> Callable[[dict[str, Any]], float | None]:
+    def get(summary: dict[str, Any]) -> float | None:
+        entry = next((c for c in summary.get("claims", []) if c.get("id") == cid), None)
+        value = None if entry is None else entry.get("value")
+        return float(value) if isinstance(value, int | float) else None
+    return get
+
+
 HEADLINE: dict[str, tuple[str, Callable[[dict[str, Any]], float | None]]] = {
     "max_width_m": ("maximum width of the max-of-banks profile (m)", _width("max", "max_m")),
     "s_at_max_width_m": ("s of the maximum width (m)", _width("max", "s_at_max_m")),
@@ -69,6 +77,8 @@ HEADLINE: dict[str, tuple[str, Callable[[dict[str, Any]], float | None]]] = {
                             _width("right", "trend_m_per_m", "slope")),
     "trend_max_m_per_m": ("trend of the max-of-banks width (m/m)",
                           _width("max", "trend_m_per_m", "slope")),
+    "peak_trend_m_per_m": ("trend of the erosion peaks, one per apex (m/m)",
+                           _claim("width_peak_trend")),
     "outer_bank_share": ("pooled outer-bank share of bank erosion after the apexes (-)",
                          _get("outer_bank", "pooled_outer_mass_share")),
     "mean_impact_speed_m_s": ("mean bank impact speed (m/s)",

@@ -2,7 +2,8 @@
 
 A sensitivity sweep (``coupler study``) changes one modelling choice at a time
 around the default case; every variant is one run (one seed).  Its effect on a
-headline number (:data:`METRICS`: maximum width, trend, outer-bank share) is the
+headline number (:data:`METRICS`: maximum width, trend over all bins and over the
+bend peaks, outer-bank share) is the
 difference from the base run.  Two single runs of the *same* setting already
 differ by seed noise: with ``sd`` the standard deviation of that number across the
 seeds of an ensemble of the base (``n`` seeds), the difference of two single runs
@@ -35,6 +36,7 @@ __all__ = ["METRICS", "noise_floor", "sensitivity_table", "study_rows", "tornado
 METRICS: dict[str, tuple[str, float, str]] = {
     "max_width_m": ("maximum width", 1e3, "mm"),
     "trend_both_m_per_m": ("trend, both banks", 1e3, "mm/m"),
+    "peak_trend_m_per_m": ("trend of the peaks", 1e3, "mm/m"),
     "outer_bank_share": ("outer-bank share", 1.0, "-"),
 }
 """Headline ids of :data:`post.ensemble.HEADLINE` -> (label, display scale, unit)."""

@@ -327,12 +327,13 @@ LEVERS: dict[str, tuple[str, ...]] = {
     "skin 2 d": ("neighbor {two_d} bin", "neigh_modify delay 0 binsize {binsize}"),
     "neighbour check every 5 steps": ("neigh_modify delay 0 every 5 check yes binsize {binsize}",),
     "atom_modify sort 1000": ("atom_modify sort 1000 0.0",),
-    "communicate single vel no": ("communicate single vel no",),
 }
 """The cheap LIGGGHTS settings tried on the production loop (``drag_recording``) of the
 flowing scene; ``{half_d}``, ``{two_d}`` and ``{binsize}`` are filled from the case.
 ``atom_modify sort 0 0`` and ``communicate single vel yes`` are the production
-settings (templates/liggghts/flume_box.in)."""
+settings (templates/liggghts/flume_box.in); the latter is not a lever: with
+``communicate single vel no`` LIGGGHTS stops ("Pair granular requires ghost atoms
+store velocity", pair_gran.cpp)."""
 
 _BREAKDOWN_RE = re.compile(r"^(Pair|Neigh|Comm|Outpt|Other)\s+time \(%\) = (\S+) \((\S+)\)")
 

@@ -92,6 +92,26 @@ def test_width_trend_is_the_fitted_slope_over_the_reach_with_its_standard_error(
     assert c["width_trend_left"]["verdict"] == "not resolved"
 
 
+def test_width_peak_trend_fits_the_peak_after_each_apex() -> None:
+    table = _width(0.0, 1e-5)
+    w = table["max"].to_numpy(float).copy()
+    # A landing spike just downstream of the inlet decides the all-bin slope, not the peaks.
+    w[(s_mid > ENTRY) & (s_mid < ENTRY + 0.06)] = 5e-3
+    peaks = np.array([2.0, 2.1, 2.15, 2.3, 2.35, 2.5, 2.6]) * 1e-3  # above the base of 1e-3
+    for apex, peak in zip(APEXES, peaks, strict=True):
+        w[np.argmin(np.abs(s_mid - (apex + 0.2)))] = peak
+    table["max"] = w
+    c = _by_id(run_claims(table, None, None, OUTER, APEXES, WAVELENGTH, REACH))
+    inside = np.array([REACH[0] <= a <= REACH[1] for a in APEXES])
+    want = np.polyfit(APEXES[inside], peaks[inside], 1)[0]
+    e = c["width_peak_trend"]
+    assert e["value"] == pytest.approx(want, rel=1e-9)
+    assert e["apexes"] == inside.sum() and e["dof"] == inside.sum() - 2
+    assert e["peaks_m"] == pytest.approx(list(peaks[inside]))
+    assert e["verdict"] == "reproduced"
+    assert c["width_trend_max"]["value"] < 0  # the spike pulls the all-bin line down
+
+
 def test_speed_claims() -> None:
     speed, bend, cross = _speed(0.05)
     c = _by_id(run_claims(_width(0.0, 1e-4), speed, None, OUTER, APEXES, WAVELENGTH, REACH))

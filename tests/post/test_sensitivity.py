@@ -61,10 +61,12 @@ def test_study_rows_read_the_variant_summaries(tmp_path: Path) -> None:
         "primary_method": "paper",
         "width": {"paper": {"max": {"max_m": 2e-3},
                             "both": {"trend_m_per_m": {"slope": 1e-4}}}},
-        "outer_bank": {"pooled_outer_mass_share": 0.7}}))
+        "outer_bank": {"pooled_outer_mass_share": 0.7},
+        "claims": [{"id": "width_peak_trend", "value": 3e-5}]}))
     rows = study_rows(tmp_path / "study", {"flow.model=rans3d": ("flow", "rans3d")})
     assert rows == [{"factor": "flow", "setting": "rans3d", "max_width_m": 2e-3,
-                     "trend_both_m_per_m": 1e-4, "outer_bank_share": 0.7}]
+                     "trend_both_m_per_m": 1e-4, "peak_trend_m_per_m": 3e-5,
+                     "outer_bank_share": 0.7}]
     with pytest.raises(PostError, match="cannot read"):
         study_rows(tmp_path / "study", {"missing": ("x", "y")})
 
