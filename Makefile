@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 APT_PKGS := liggghts libliggghts3 openfoam gmsh openmpi-bin
 STAMP := $(VENV)/.deps-stamp
 
-.PHONY: deps case run test bench lint clean
+.PHONY: deps case run ensemble sensitivity test bench lint clean
 
 deps: $(STAMP)
 
@@ -27,6 +27,14 @@ case: deps
 
 run: case
 	$(VENV)/bin/coupler run $(RUN)
+
+# The seed noise of the default case, then the modelling choices ranked against it
+# (docs/BENCHMARKS.md, "Which choices move the answer"); finished runs are reused.
+ensemble: run
+	$(VENV)/bin/coupler ensemble $(RUN) --seeds 4 --jobs 2
+
+sensitivity: ensemble
+	$(VENV)/bin/coupler study $(RUN) --sensitivity --jobs 2
 
 test: deps
 	$(VENV)/bin/python -m pytest -q tests
