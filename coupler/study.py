@@ -902,9 +902,9 @@ def run_sensitivity(run_dir: str | Path, *, jobs: int | None = None, nprocs: int
     """Run the :data:`SENSITIVITY` changes of RUN and rank them against its seed noise.
 
     The variants go to ``RUN/study/`` (``results-sensitivity.csv``), ``jobs`` at a
-    time; the ranked table and tornado figure to ``RUN/study/sensitivity.csv`` and
-    ``tornado.png`` (:func:`sensitivity_report`).  RUN needs its ensemble first
-    (``coupler ensemble RUN --seeds 4``): it is the noise floor.
+    time; the ranked table and tornado figure to ``RUN/study/sensitivity.csv``,
+    ``sensitivity.md`` and ``tornado.png`` (:func:`sensitivity_report`).  RUN needs
+    its ensemble first (``coupler ensemble RUN --seeds 4``): it is the noise floor.
 
     Raises:
         RunError: No ensemble or base post summary (checked before any variant runs),
@@ -930,7 +930,8 @@ def sensitivity_report(run_dir: str | Path, points: dict[str, tuple[str, str]] |
     :func:`run_study` and the overrides of :func:`sensitivity_points`), the base
     numbers from ``RUN/post/summary.json`` and the noise (sd and n of each headline
     number) from ``RUN/ensemble/summary.json``; writes ``RUN/study/sensitivity.csv``
-    and ``RUN/study/tornado.png`` (:mod:`post.sensitivity`).
+    (with each variant's DEM wall time against the base's), ``sensitivity.md`` and
+    ``tornado.png`` (:mod:`post.sensitivity`).
 
     Args:
         run_dir: The base run (default case, base seed) with its ensemble.
@@ -945,7 +946,13 @@ def sensitivity_report(run_dir: str | Path, points: dict[str, tuple[str, str]] |
         PostError: A variant without a post summary.
     """
     from post.ensemble import HEADLINE
-    from post.sensitivity import METRICS, sensitivity_table, study_rows, tornado_figure
+    from post.sensitivity import (
+        METRICS,
+        markdown_table,
+        sensitivity_table,
+        study_rows,
+        tornado_figure,
+    )
 
     run = Path(run_dir)
     noise = pipeline.read_json(run / "ensemble" / "summary.json")
@@ -958,6 +965,21 @@ def sensitivity_report(run_dir: str | Path, points: dict[str, tuple[str, str]] |
     rows = study_rows(run / "study", points)
     table = sensitivity_table(rows, {m: HEADLINE[m][1](base) for m in METRICS},
                               noise["headline"])
+    # What each change costs: the DEM wall time of the run that computed it, against
+    # the base's (the DEM is nearly all of a run).
+    dirname = {(f, st): name for name, (f, st) in points.items()}
+    base_dem = _dem_wall(run)
+    table["dem_wall_s"] = [_dem_wall(run / "study" / dirname[(f, st)])
+                           for f, st in zip(table["factor"], table["setting"], strict=True)]
+    table["dem_wall_over_base"] = table["dem_wall_s"] / base_dem
     table.to_csv(run / "study" / "sensitivity.csv", index=False, float_format="%.6g")
+    (run / "study" / "sensitivity.md").write_text(
+        markdown_table(table, base_value={m: HEADLINE[m][1](base) for m in METRICS}),
+        encoding="utf-8")
     tornado_figure(table, run / "study" / "tornado.png")
     return table
+
+
+def _dem_wall(run_dir: Path) -> float:
+    info = pipeline.read_json(run_dir / "dem" / pipeline.STAGE_FILE) or {}
+    return float(info.get("wall_s", math.nan))

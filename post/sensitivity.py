@@ -31,7 +31,8 @@ from scipy import stats as sps
 
 from coupler.errors import PostError
 
-__all__ = ["METRICS", "noise_floor", "sensitivity_table", "study_rows", "tornado_figure"]
+__all__ = ["METRICS", "markdown_table", "noise_floor", "sensitivity_table", "study_rows",
+           "tornado_figure"]
 
 METRICS: dict[str, tuple[str, float, str]] = {
     "max_width_m": ("maximum width", 1e3, "mm"),
@@ -140,3 +141,36 @@ def study_rows(study_dir: str | Path, factors: Mapping[str, tuple[str, str]]
         rows.append({"factor": factor, "setting": setting,
                      **{m: HEADLINE[m][1](summary) for m in METRICS}})
     return rows
+
+
+def markdown_table(table: pd.DataFrame, base_value: Mapping[str, Any] | None = None) -> str:
+    """The ranked table as Markdown: per metric the change, its noise floor and ``z``.
+
+    A change beyond the floor (``|z| > 1``) is bold.  ``dem_wall_over_base`` is shown
+    when the table has it.
+    """
+    base_value = base_value or {}
+    head = ["rank", "change"]
+    for m, (label, scale, unit) in METRICS.items():
+        b = base_value.get(m)
+        ref = f", base {scale * float(b):.4g}" if isinstance(b, int | float) else ""
+        head.append(f"{label} ({unit}{ref}): change [floor]")
+    if "dem_wall_over_base" in table:
+        head.append("DEM time / base")
+    lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for _, r in table.iterrows():
+        cells = [str(int(r["rank"])), f"{r['factor']}: `{r['setting']}`"]
+        for m, (_, scale, _unit) in METRICS.items():
+            d, floor = r[f"d_{m}"], r[f"floor_{m}"]
+            if d is None or not math.isfinite(float(d)):
+                cells.append("n/a")
+                continue
+            text = f"{scale * float(d):+.3g}"
+            if floor is not None and math.isfinite(float(floor)):
+                text += f" [{scale * float(floor):.2g}]"
+            cells.append(f"**{text}**" if r[f"resolved_{m}"] else text)
+        if "dem_wall_over_base" in table:
+            v = r["dem_wall_over_base"]
+            cells.append(f"{float(v):.2f}" if v is not None and math.isfinite(float(v)) else "n/a")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"

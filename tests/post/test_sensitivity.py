@@ -99,9 +99,22 @@ def test_sensitivity_report_from_a_study_and_its_ensemble(tmp_path: Path) -> Non
         # variant k moves the maximum width by k/2 noise floors
         post.joinpath("summary.json").write_text(json.dumps(
             _summary(1e-3 + 0.5 * k * floor_w, 0.0, 0.6)))
+        # and took k + 1 times the base's DEM time
+        (post.parent / "dem").mkdir()
+        (post.parent / "dem" / "stage.json").write_text(json.dumps({"wall_s": 100.0 * (k + 1)}))
+    (run / "dem").mkdir()
+    (run / "dem" / "stage.json").write_text(json.dumps({"wall_s": 100.0}))
     table = sensitivity_report(run)
     assert list(table["setting"]) == list(points)[::-1]
     assert table["z_max_width_m"].tolist() == pytest.approx([0.5 * k for k in range(n)][::-1])
     assert table["resolved_max_width_m"].tolist() == [True] * (n - 3) + [False] * 3
     assert (run / "study" / "tornado.png").read_bytes()[:4] == b"\x89PNG"
     assert len(pd.read_csv(run / "study" / "sensitivity.csv")) == n
+    assert table["dem_wall_over_base"].tolist() == pytest.approx([k + 1.0 for k in range(n)][::-1])
+    md = (run / "study" / "sensitivity.md").read_text().splitlines()
+    assert len(md) == 2 + n and md[0].startswith("| rank | change |")
+    # the top row moved the maximum width by 4 floors: bold, with its floor in brackets
+    top = md[2].split(" | ")
+    assert top[0] == "| 1" and top[2] == f"**{1e3 * 4 * floor_w:+.3g} [{1e3 * floor_w:.2g}]**"
+    assert md[-1].split(" | ")[2] == f"{0.0:+.3g} [{1e3 * floor_w:.2g}]"  # within the noise
+    assert md[2].rstrip(" |").endswith("9.00")
