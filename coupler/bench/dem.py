@@ -31,7 +31,10 @@ Modes:
   cost of the different motion to the cost of the coupling;
 * ``drag_recording``: the production loop: ``run`` calls of the impact-sampling
   interval ``K``, :func:`coupler.stages.dem.worker.sample_impacts` after each, the drag refreshed
-  every coupling interval.
+  every coupling interval;
+* ``drag_zero_recording``: the production loop with the drag factor zero: every
+  operation of a production run on the bare run's trajectories (checked, as for
+  ``drag_zero``).
 
 Ratios per scene: ``drag_overhead = drag_zero / bare`` (the issue's target
 <= 1.3: the mapped drag against the bare DEM on the same grains, walls and
@@ -41,7 +44,10 @@ sample, shows how much more the walls are hit), ``drag_overhead_recorded =
 drag_recording / bare_recording`` (what the drag adds to a production run, which
 is cut into ``run`` calls of ``K`` steps for the impact sampling anyway),
 ``drag_force_only = drag_static / bare``, ``recording_cost = drag_recording /
-drag`` and ``chunking_cost = bare_chunked / bare``, from wall times and
+drag``, ``chunking_cost = bare_chunked / bare`` and ``production_over_bare =
+drag_zero_recording / bare`` (the whole production loop, coupling and recording, on
+the same trajectories: the issue's goal <= 1.15; ``production_physics_over_bare``
+is ``drag_recording / bare``, with the drag's own motion), from wall times and
 (``_cpu``) from CPU times.  Each variant runs in its own child process
 (:func:`coupler.adapters.liggghts.run_in_child`), one after the other, in :data:`REPEATS`
 rounds; the fastest time of each mode is kept.
@@ -95,7 +101,7 @@ SETTLE_STEPS = 1000
 MEASURE_STEPS = 30000
 REPEATS = 3
 MODES = ("bare", "bare_chunked", "bare_recording", "drag_static", "drag_zero", "drag",
-         "drag_recording")
+         "drag_zero_recording", "drag_recording")
 SCENES = ("flowing", "packed")
 
 
@@ -130,7 +136,8 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
             lmp.command("unfix cfd")
         lmp.setup()
         drag = None if mode.startswith("bare") else dem.DragCoupling(
-            p["case"], p["flow_dir"], 0.0 if mode == "drag_zero" else p["drag_factor"])
+            p["case"], p["flow_dir"],
+            0.0 if mode.startswith("drag_zero") else p["drag_factor"])
         if drag is not None:
             drag.refresh(lmp)
         lmp.run(p["settle_steps"])
@@ -306,7 +313,11 @@ def _time_modes(payload: dict[str, Any], out: Path, scene: str, repeats: int, k:
         "drag_overhead_same_chunks": wall["drag"] / wall["bare_chunked"],
         "drag_force_only": wall["drag_static"] / wall["bare"],
         "recording_cost": wall["drag_recording"] / wall["drag"],
-        "production_over_bare": wall["drag_recording"] / wall["bare"],
+        "production_over_bare": wall["drag_zero_recording"] / wall["bare"],
+        "production_same_trajectory": (best["drag_zero_recording"]["state"]
+                                       == best["bare"]["state"]),
+        "production_physics_over_bare": wall["drag_recording"] / wall["bare"],
+        "production_over_bare_cpu": cpu["drag_zero_recording"] / cpu["bare"],
         # CPU-time ratios: what the ratios are worth on a machine shared with other jobs.
         "drag_overhead_cpu": cpu["drag_zero"] / cpu["bare"],
         "drag_overhead_physics_cpu": cpu["drag"] / cpu["bare"],

@@ -31,8 +31,13 @@ def test_bench_modes_and_zero_drag_control(tmp_path: Path) -> None:
     assert by_mode["drag"]["state"] != by_mode["bare"]["state"]
     assert by_mode["drag_static"]["state"] != by_mode["bare"]["state"]
     assert by_mode["drag_recording"]["state"] == by_mode["drag"]["state"]
+    # The production loop's control: coupling and recording on the bare trajectories.
+    assert by_mode["drag_zero_recording"]["state"] == by_mode["bare"]["state"]
     ratios = by_mode["ratios"]
     assert ratios["drag_zero_same_trajectory"] is True
+    assert ratios["production_same_trajectory"] is True
+    assert ratios["production_over_bare"] == pytest.approx(
+        by_mode["drag_zero_recording"]["wall_s"] / by_mode["bare"]["wall_s"])
     for key in ("drag_overhead", "drag_overhead_physics", "recording_cost", "chunking_cost"):
         assert math.isfinite(ratios[key]) and ratios[key] > 0
     # Only the recording modes read the wall contacts (the grains are still settling
