@@ -909,7 +909,6 @@ def run_sensitivity(run_dir: str | Path, *, jobs: int | None = None, nprocs: int
     Raises:
         RunError: No ensemble or base post summary (checked before any variant runs),
             or every variant failed.
-        PostError: A variant without a post summary (it failed).
     """
     run = Path(run_dir)
     if (pipeline.read_json(run / "ensemble" / "summary.json") is None
@@ -943,7 +942,6 @@ def sensitivity_report(run_dir: str | Path, points: dict[str, tuple[str, str]] |
 
     Raises:
         RunError: No ensemble summary or no base post summary.
-        PostError: A variant without a post summary.
     """
     from post.ensemble import HEADLINE
     from post.sensitivity import (
@@ -962,7 +960,8 @@ def sensitivity_report(run_dir: str | Path, points: dict[str, tuple[str, str]] |
                                 f"(`coupler ensemble {run} --seeds 4`) for the noise floor")
     if points is None:
         points = {k: (f, s) for k, (f, s, _) in sensitivity_points().items()}
-    rows = study_rows(run / "study", points)
+    # A variant that failed or was stopped is a row without numbers, not a lost report.
+    rows = study_rows(run / "study", points, missing_ok=True)
     table = sensitivity_table(rows, {m: HEADLINE[m][1](base) for m in METRICS},
                               noise["headline"])
     # What each change costs: the DEM wall time of the run that computed it, against

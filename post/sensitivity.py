@@ -72,7 +72,8 @@ def sensitivity_table(rows: Sequence[Mapping[str, Any]], base: Mapping[str, Any]
         raise PostError("no sensitivity variants")
     out = []
     for r in rows:
-        row: dict[str, Any] = {"factor": r["factor"], "setting": r["setting"]}
+        row: dict[str, Any] = {"factor": r["factor"], "setting": r["setting"],
+                               "note": r.get("note", "")}
         zs = []
         for m in METRICS:
             v, b = r.get(m), base.get(m)
@@ -118,16 +119,18 @@ def tornado_figure(table: pd.DataFrame, path: Path) -> Path:
     return _save(fig, path)
 
 
-def study_rows(study_dir: str | Path, factors: Mapping[str, tuple[str, str]]
-               ) -> list[dict[str, Any]]:
+def study_rows(study_dir: str | Path, factors: Mapping[str, tuple[str, str]], *,
+               missing_ok: bool = False) -> list[dict[str, Any]]:
     """Metrics of study variants from their ``post/summary.json``.
 
     Args:
         study_dir: ``RUN/study``.
         factors: {variant directory name: (factor, setting)}.
+        missing_ok: A variant without a post summary (its run failed or was stopped)
+            gives a row without metrics and a ``note`` instead of an error.
 
     Raises:
-        PostError: A variant without a readable post summary.
+        PostError: A variant without a readable post summary, unless ``missing_ok``.
     """
     from post.ensemble import HEADLINE
 
@@ -137,9 +140,13 @@ def study_rows(study_dir: str | Path, factors: Mapping[str, tuple[str, str]]
         try:
             summary = json.loads(path.read_text(encoding="utf-8"))
         except (OSError, ValueError) as exc:
-            raise PostError(f"cannot read {path}: {exc}") from None
+            if not missing_ok:
+                raise PostError(f"cannot read {path}: {exc}") from None
+            rows.append({"factor": factor, "setting": setting, **dict.fromkeys(METRICS),
+                         "note": "no result: the run did not finish (see its directory)"})
+            continue
         rows.append({"factor": factor, "setting": setting,
-                     **{m: HEADLINE[m][1](summary) for m in METRICS}})
+                     **{m: HEADLINE[m][1](summary) for m in METRICS}, "note": ""})
     return rows
 
 
@@ -157,6 +164,9 @@ def markdown_table(table: pd.DataFrame, base_value: Mapping[str, Any] | None = N
         head.append(f"{label} ({unit}{ref}): change [floor]")
     if "dem_wall_over_base" in table:
         head.append("DEM time / base")
+    notes = "note" in table and table["note"].fillna("").astype(str).str.len().gt(0).any()
+    if notes:
+        head.append("note")
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for _, r in table.iterrows():
         cells = [str(int(r["rank"])), f"{r['factor']}: `{r['setting']}`"]
@@ -172,5 +182,7 @@ def markdown_table(table: pd.DataFrame, base_value: Mapping[str, Any] | None = N
         if "dem_wall_over_base" in table:
             v = r["dem_wall_over_base"]
             cells.append(f"{float(v):.2f}" if v is not None and math.isfinite(float(v)) else "n/a")
+        if notes:
+            cells.append(str(r["note"] or ""))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -66,9 +66,16 @@ def test_study_rows_read_the_variant_summaries(tmp_path: Path) -> None:
     rows = study_rows(tmp_path / "study", {"flow.model=rans3d": ("flow", "rans3d")})
     assert rows == [{"factor": "flow", "setting": "rans3d", "max_width_m": 2e-3,
                      "trend_both_m_per_m": 1e-4, "peak_trend_m_per_m": 3e-5,
-                     "outer_bank_share": 0.7}]
+                     "outer_bank_share": 0.7, "note": ""}]
     with pytest.raises(PostError, match="cannot read"):
         study_rows(tmp_path / "study", {"missing": ("x", "y")})
+    # A variant that did not finish is a row without numbers, ranked last.
+    rows = study_rows(tmp_path / "study", {"flow.model=rans3d": ("flow", "rans3d"),
+                                           "missing": ("x", "y")}, missing_ok=True)
+    assert rows[1]["max_width_m"] is None and "did not finish" in rows[1]["note"]
+    table = sensitivity_table(rows, BASE, NOISE)
+    assert list(table["setting"]) == ["rans3d", "y"]
+    assert math.isnan(table["max_abs_z"].iloc[1]) and not table["resolved_max_width_m"].iloc[1]
 
 
 def _summary(max_m: float, slope: float, share: float) -> dict:
