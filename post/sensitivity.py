@@ -94,6 +94,8 @@ def sensitivity_table(rows: Sequence[Mapping[str, Any]], base: Mapping[str, Any]
 
 def tornado_figure(table: pd.DataFrame, path: Path) -> Path:
     """One panel per metric: each change's effect as a bar, the noise floor shaded."""
+    from matplotlib.ticker import MaxNLocator
+
     from post.plots import _figure, _save
 
     fig = _figure(len(METRICS))
@@ -109,13 +111,16 @@ def tornado_figure(table: pd.DataFrame, path: Path) -> Path:
             ax.axvspan(-f, f, color="0.88", label="seed noise (95 %, two single runs)")
         colors = ["0.2" if r else "0.65" for r in table[f"resolved_{m}"]]
         ax.barh(y, np.nan_to_num(d), color=colors, height=0.6)
+        for yi in y[~np.isfinite(d)]:
+            ax.text(0.0, yi, "  no result", va="center", fontsize=7, color="0.35")
         ax.axvline(0.0, color="0.0", linewidth=0.8)
         ax.set_yticks(y, labels, fontsize=7)
+        ax.xaxis.set_major_locator(MaxNLocator(5))
         ax.set_xlabel(f"change of the {label} ({unit})")
         ax.grid(axis="x", alpha=0.3)
         if ok.any():
-            ax.legend(fontsize=7, loc="lower right")
-    axes[0].set_title("Which modelling choices move the answer (dark: beyond the noise)")
+            ax.legend(fontsize=7, loc="best")
+    axes[0].set_title("Which choices move the answer (dark: beyond the seed noise)", fontsize=10)
     return _save(fig, path)
 
 
