@@ -424,7 +424,10 @@ def _run_process(
                 now = time.monotonic()
                 if now - last_report >= 0.2:
                     last_report = now
-                    report(f"{_utility_name(args)} iteration {parser.iteration:g}")
+                    name = _utility_name(args)
+                    report(f"{name} iteration {parser.iteration:g}"
+                           if progress_unit == "iterations"
+                           else f"{name} at {parser.iteration:g} {progress_unit}")
             if reason and not parser.fatal:
                 # Divergence or a limit: stop the solver instead of waiting for it.
                 proc.terminate()
