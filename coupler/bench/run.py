@@ -21,8 +21,10 @@ After the sections, a ``goals`` table puts the five speed goals of the project
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import logging
+import math
 import os
 import sys
 import tempfile
@@ -164,8 +166,19 @@ def bench_scaling(workdir: Path | None = None) -> list[dict[str, Any]]:
     return rows
 
 
+CROSSOVER_FEEDS_M2_S: tuple[float, ...] = (5.3e-7, 4e-6, 1.6e-5, 4e-5)
+"""Feeds of the one-wave smoke flume for the np = 1 / np = 2 crossover (5x the paper's
+feed up to about 400x: from a few dozen grains to a few thousand after 0.3 s)."""
+
+
 def _dem_scaling(root: Path) -> list[dict[str, Any]]:
-    """The DEM stage of the smoke flume (one wave, dense feed) on 1 and 2 MPI ranks."""
+    """The DEM of a one-wave flume on 1 and 2 MPI ranks at several feeds, and the crossover.
+
+    One row per feed and rank count (``grains`` present at the end), a ratio row per
+    feed (``ratio_np1_over_np2`` > 1: two ranks pay) and a last row with
+    ``crossover_grains``: where the ratio, interpolated linearly in log(grains),
+    passes 1 (``None`` when it never does over the measured range).
+    """
     import os
 
     from coupler import pipeline
@@ -174,22 +187,47 @@ def _dem_scaling(root: Path) -> list[dict[str, Any]]:
 
     if not liggghts.mpi_available():
         return [{"flow": "dem", "note": "no mpirun/mpi4py: DEM scaling not measured"}]
-    run = root / "scaling-dem"
-    case = pipeline.create_run(CASES / "smoke.toml", run, overrides=(
-        "channel.waves=1", "dem.duration_s=0.2", "dem.feed_rate_m2_s=4e-6"))
-    pipeline.run(run, stages=("geometry", "flow"))
     rows: list[dict[str, Any]] = []
-    walls = {}
-    for nprocs in (1, 2):
-        load = os.getloadavg()[0]
-        t0 = time.perf_counter()
-        summary = run_dem(case, run, run / f"dem-np{nprocs}", nprocs=nprocs)
-        walls[nprocs] = time.perf_counter() - t0
-        rows.append({"flow": "dem (smoke, 1 wave, 0.2 s)", "np": nprocs,
-                     "grains": summary["present_count"], "wall_s": walls[nprocs],
-                     "steps": summary["steps"], "load_1min": load})
-    rows[-1]["ratio_np1_over_np2"] = walls[1] / walls[2]
+    points: list[tuple[float, float]] = []
+    for k, feed in enumerate(CROSSOVER_FEEDS_M2_S):
+        run = root / f"scaling-dem-{k}"
+        case = pipeline.create_run(CASES / "smoke.toml", run, overrides=(
+            "channel.waves=1", "dem.duration_s=0.3", f"dem.feed_rate_m2_s={feed!r}",
+            "dem.checkpoint_interval_s=0.3"))
+        pipeline.run(run, stages=("geometry", "flow"))
+        walls = {}
+        grains = 0
+        for nprocs in (1, 2):
+            load = os.getloadavg()[0]
+            t0 = time.perf_counter()
+            summary = run_dem(case, run, run / f"dem-np{nprocs}", nprocs=nprocs)
+            walls[nprocs] = time.perf_counter() - t0
+            grains = summary["present_count"]
+            rows.append({"flow": "dem (smoke, 1 wave, 0.3 s)", "feed_m2_s": feed, "np": nprocs,
+                         "grains": grains, "wall_s": walls[nprocs],
+                         "steps": summary["steps"], "load_1min": load})
+        ratio = walls[1] / walls[2]
+        rows[-1]["ratio_np1_over_np2"] = ratio
+        points.append((float(max(grains, 1)), ratio))
+    rows.append({"flow": "dem crossover", "crossover_grains": crossover(points),
+                 "ratios": " ".join(f"{g:.0f}:{r:.2f}" for g, r in points)})
     return rows
+
+
+def crossover(points: list[tuple[float, float]]) -> float | None:
+    """Grains at which ``np1/np2`` first passes 1, linear in log(grains) between points.
+
+    Args:
+        points: (grains, np1/np2 wall-time ratio), in the order measured (rising grains).
+
+    Returns:
+        The grain count, or ``None`` when no pair of neighbouring points brackets 1.
+    """
+    for (g0, r0), (g1, r1) in itertools.pairwise(points):
+        if (r0 - 1.0) * (r1 - 1.0) <= 0 and r0 != r1:
+            f = (1.0 - r0) / (r1 - r0)
+            return math.exp(math.log(g0) + f * (math.log(g1) - math.log(g0)))
+    return None
 
 
 SECTIONS: dict[str, Callable[..., list[dict[str, Any]]]] = {

@@ -61,3 +61,12 @@ def test_goals_read_the_sections_and_project_the_ensemble() -> None:
     only_post = {r["goal"][:2]: r for r in goals({"post": [{"total_s": 2.5}]})}
     assert only_post["4 "]["met"] is False
     assert only_post["1 "]["value"] is None and "not measured" in only_post["1 "]["how"]
+
+
+def test_crossover_interpolates_in_log_grains() -> None:
+    from coupler.bench.run import crossover
+
+    # 0.8 at 100 grains, 1.2 at 10,000: 1 is half-way in log -> 1,000 grains
+    assert crossover([(30.0, 0.6), (100.0, 0.8), (1e4, 1.2)]) == pytest.approx(1000.0)
+    assert crossover([(100.0, 0.7), (1e3, 0.9)]) is None
+    assert crossover([(100.0, 1.0), (1e3, 1.3)]) == pytest.approx(100.0)
