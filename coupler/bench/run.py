@@ -166,9 +166,11 @@ def bench_scaling(workdir: Path | None = None) -> list[dict[str, Any]]:
     return rows
 
 
-CROSSOVER_FEEDS_M2_S: tuple[float, ...] = (5.3e-7, 4e-6, 1.6e-5, 4e-5)
-"""Feeds of the one-wave smoke flume for the np = 1 / np = 2 crossover (5x the paper's
-feed up to about 400x: from a few dozen grains to a few thousand after 0.3 s)."""
+CROSSOVER_FEEDS_M2_S: tuple[float, ...] = (1.06e-7, 1.06e-6, 3.2e-6, 1.06e-5)
+"""Feeds of the one-wave smoke flume for the np = 1 / np = 2 crossover: 1x to 100x the
+paper's feed, the flume prefilled (about 40 to 4,000 grains spread along it, as in a
+production run at steady state; fed from empty, every grain would sit in the first
+ranks' slab and the second rank would idle)."""
 
 
 def _dem_scaling(root: Path) -> list[dict[str, Any]]:
@@ -192,8 +194,8 @@ def _dem_scaling(root: Path) -> list[dict[str, Any]]:
     for k, feed in enumerate(CROSSOVER_FEEDS_M2_S):
         run = root / f"scaling-dem-{k}"
         case = pipeline.create_run(CASES / "smoke.toml", run, overrides=(
-            "channel.waves=1", "dem.duration_s=0.3", f"dem.feed_rate_m2_s={feed!r}",
-            "dem.checkpoint_interval_s=0.3"))
+            "channel.waves=1", "dem.duration_s=0.1", f"dem.feed_rate_m2_s={feed!r}",
+            "dem.checkpoint_interval_s=0.1", "dem.prefill=true", "dem.spinup_s=0"))
         pipeline.run(run, stages=("geometry", "flow"))
         walls = {}
         grains = 0
@@ -203,7 +205,8 @@ def _dem_scaling(root: Path) -> list[dict[str, Any]]:
             summary = run_dem(case, run, run / f"dem-np{nprocs}", nprocs=nprocs)
             walls[nprocs] = time.perf_counter() - t0
             grains = summary["present_count"]
-            rows.append({"flow": "dem (smoke, 1 wave, 0.3 s)", "feed_m2_s": feed, "np": nprocs,
+            rows.append({"flow": "dem (smoke, 1 wave, prefilled, 0.1 s)", "feed_m2_s": feed,
+                         "np": nprocs,
                          "grains": grains, "wall_s": walls[nprocs],
                          "steps": summary["steps"], "load_1min": load})
         ratio = walls[1] / walls[2]
