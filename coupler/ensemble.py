@@ -33,12 +33,11 @@ from coupler import pipeline
 from coupler.case.config import CaseError
 from coupler.errors import CouplerError
 from coupler.progress import Progress, ProgressCallback, null_progress
-from coupler.resources import default_jobs
+from coupler.resources import job_count
 
 __all__ = [
     "ENSEMBLE_DIR",
     "aggregate_only",
-    "default_jobs",
     "prepare",
     "run_ensemble",
     "run_seed_task",
@@ -170,7 +169,7 @@ def run_ensemble(
 
     progress = progress or null_progress
     run = Path(run_dir)
-    jobs = default_jobs() if jobs is None else _check_count("--jobs", jobs, 1, 256)
+    jobs = job_count(jobs)
     _check_count("--np", nprocs, 1, 4096)
     dirs = prepare(run, n_seeds, nprocs=nprocs, progress=progress)
     load0 = os.getloadavg()

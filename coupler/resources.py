@@ -12,7 +12,10 @@ import os
 from importlib import resources
 from pathlib import Path
 
-__all__ = ["bundled_case", "bundled_cases", "cases_dir", "default_jobs", "templates_dir"]
+from coupler.errors import CaseError
+
+__all__ = ["bundled_case", "bundled_cases", "cases_dir", "default_jobs", "job_count",
+           "templates_dir"]
 
 _CASE_SUFFIX = ".toml"
 
@@ -50,3 +53,19 @@ def default_jobs() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # pragma: no cover - not Linux
         return max(1, os.cpu_count() or 1)
+
+
+MAX_JOBS = 256
+
+
+def job_count(jobs: int | None) -> int:
+    """``--jobs`` checked (an integer from 1 to :data:`MAX_JOBS`), or :func:`default_jobs`.
+
+    Raises:
+        CaseError: Anything else.
+    """
+    if jobs is None:
+        return default_jobs()
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or not 1 <= jobs <= MAX_JOBS:
+        raise CaseError("--jobs", jobs, f"an integer from 1 to {MAX_JOBS}")
+    return jobs

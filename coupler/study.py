@@ -55,7 +55,7 @@ from coupler import pipeline, provenance
 from coupler.case.config import CaseError, case_to_toml, load_case
 from coupler.errors import CouplerError
 from coupler.progress import Progress, ProgressCallback, null_progress
-from coupler.resources import cases_dir, default_jobs
+from coupler.resources import cases_dir, job_count
 
 __all__ = [
     "FACTORS",
@@ -203,14 +203,19 @@ def variant_metrics(run_dir: Path) -> dict[str, Any]:
     """Numbers a study compares: wall time per stage, impacts, width profiles."""
     out: dict[str, Any] = {}
     for st in pipeline.STAGES:
-        info = pipeline.read_json(run_dir / st / pipeline.STAGE_FILE) or {}
-        out[f"wall_{st}_s"] = float(info.get("wall_s", math.nan))
+        out[f"wall_{st}_s"] = _stage_wall(run_dir, st)
     dem = pipeline.read_json(run_dir / "dem" / "summary.json") or {}
     out["dem_steps"] = dem.get("steps", math.nan)
     out["dem_dt_s"] = dem.get("dt_s", math.nan)
     out["dem_inserted"] = dem.get("inserted_count", math.nan)
     out.update(_impact_metrics(run_dir))
     return out
+
+
+def _stage_wall(run_dir: Path, stage: str) -> float:
+    """Wall time of the run that produced ``stage`` of ``run_dir`` (NaN if not done)."""
+    info = pipeline.read_json(run_dir / stage / pipeline.STAGE_FILE) or {}
+    return float(info.get("wall_s", math.nan))
 
 
 def _impact_metrics(run_dir: Path) -> dict[str, Any]:
@@ -380,7 +385,7 @@ def run_study(
         ref_i = matches[0]
     study_dir = run_dir / "study"
     study_dir.mkdir(exist_ok=True)
-    jobs = _check_jobs(jobs)
+    jobs = job_count(jobs)
     rows: list[dict[str, Any] | None] = [None] * len(todo)
 
     def prepare(var: Variant) -> tuple[Path, list[str]]:
@@ -431,14 +436,6 @@ def run_study(
     table.to_csv(study_dir / f"results{suffix}.csv", index=False)
     _pareto(table, study_dir / f"pareto{suffix}.png")
     return table
-
-
-def _check_jobs(jobs: int | None) -> int:
-    if jobs is None:
-        return default_jobs()
-    if isinstance(jobs, bool) or not isinstance(jobs, int) or not 1 <= jobs <= 256:
-        raise CaseError("--jobs", jobs, "an integer from 1 to 256")
-    return jobs
 
 
 def _run_variant(vdir: str, nprocs: int,
@@ -911,10 +908,7 @@ def run_sensitivity(run_dir: str | Path, *, jobs: int | None = None, nprocs: int
             or every variant failed.
     """
     run = Path(run_dir)
-    if (pipeline.read_json(run / "ensemble" / "summary.json") is None
-            or pipeline.read_json(run / "post" / "summary.json") is None):
-        raise pipeline.RunError(f"{run} needs a finished post stage and an ensemble "
-                                f"(`coupler ensemble {run} --seeds 4`) for the noise floor")
+    _sensitivity_inputs(run)  # before any variant runs
     pts = sensitivity_points()
     run_study(run, {}, points=[ov for _, _, ov in pts.values()], tag="sensitivity",
               jobs=jobs, nprocs=nprocs, progress=progress)
@@ -953,32 +947,37 @@ def sensitivity_report(run_dir: str | Path, points: dict[str, tuple[str, str]] |
     )
 
     run = Path(run_dir)
-    noise = pipeline.read_json(run / "ensemble" / "summary.json")
-    base = pipeline.read_json(run / "post" / "summary.json")
-    if noise is None or base is None:
-        raise pipeline.RunError(f"{run} needs a finished post stage and an ensemble "
-                                f"(`coupler ensemble {run} --seeds 4`) for the noise floor")
+    noise, base = _sensitivity_inputs(run)
+    base_value = {m: HEADLINE[m][1](base) for m in METRICS}
     if points is None:
         points = {k: (f, s) for k, (f, s, _) in sensitivity_points().items()}
     # A variant that failed or was stopped is a row without numbers, not a lost report.
     rows = study_rows(run / "study", points, missing_ok=True)
-    table = sensitivity_table(rows, {m: HEADLINE[m][1](base) for m in METRICS},
-                              noise["headline"])
+    table = sensitivity_table(rows, base_value, noise["headline"])
     # What each change costs: the DEM wall time of the run that computed it, against
     # the base's (the DEM is nearly all of a run).
     dirname = {(f, st): name for name, (f, st) in points.items()}
-    base_dem = _dem_wall(run)
-    table["dem_wall_s"] = [_dem_wall(run / "study" / dirname[(f, st)])
+    base_dem = _stage_wall(run, "dem")
+    table["dem_wall_s"] = [_stage_wall(run / "study" / dirname[(f, st)], "dem")
                            for f, st in zip(table["factor"], table["setting"], strict=True)]
     table["dem_wall_over_base"] = table["dem_wall_s"] / base_dem
     table.to_csv(run / "study" / "sensitivity.csv", index=False, float_format="%.6g")
     (run / "study" / "sensitivity.md").write_text(
-        markdown_table(table, base_value={m: HEADLINE[m][1](base) for m in METRICS}),
+        markdown_table(table, base_value=base_value),
         encoding="utf-8")
     tornado_figure(table, run / "study" / "tornado.png")
     return table
 
 
-def _dem_wall(run_dir: Path) -> float:
-    info = pipeline.read_json(run_dir / "dem" / pipeline.STAGE_FILE) or {}
-    return float(info.get("wall_s", math.nan))
+def _sensitivity_inputs(run: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """RUN's ensemble summary (the noise floor) and post summary (the base numbers).
+
+    Raises:
+        RunError: Either is missing.
+    """
+    noise = pipeline.read_json(run / "ensemble" / "summary.json")
+    base = pipeline.read_json(run / "post" / "summary.json")
+    if noise is None or base is None:
+        raise pipeline.RunError(f"{run} needs a finished post stage and an ensemble "
+                                f"(`coupler ensemble {run} --seeds 4`) for the noise floor")
+    return noise, base

@@ -81,7 +81,8 @@ from coupler.stages.dem.impacts import (
     wall_contact_count,
 )
 
-__all__ = ["GRAINS", "LEVERS", "MODES", "SCENES", "bench_dem", "bench_levers", "loop_breakdown"]
+__all__ = ["GRAINS", "LEVERS", "MODES", "SCENES", "bench_dem", "bench_dir", "bench_levers",
+           "loop_breakdown"]
 
 CASES = cases_dir()
 FEED_RUN_S = 2.0
@@ -103,6 +104,12 @@ REPEATS = 3
 MODES = ("bare", "bare_chunked", "bare_recording", "drag_static", "drag_zero", "drag",
          "drag_zero_recording", "drag_recording")
 SCENES = ("flowing", "packed")
+
+
+def bench_dir(workdir: str | Path | None) -> Path:
+    """Where the DEM benchmarks keep their runs: ``workdir``, or one under the system
+    temporary directory that a second call reuses."""
+    return Path(workdir) if workdir is not None else Path(tempfile.gettempdir()) / "coupler-bench"
 
 
 def _place_grains(lmp: liggghts.Liggghts, p: dict[str, Any]) -> None:
@@ -258,8 +265,7 @@ def bench_dem(workdir: str | Path | None = None, *, grains: int = GRAINS,
         ``drag_overhead_physics``, ``drag_overhead_recorded``, ``recording_cost``
         and their CPU-time versions.
     """
-    root = Path(workdir) if workdir is not None else (
-        Path(tempfile.gettempdir()) / "coupler-bench")
+    root = bench_dir(workdir)
     rows: list[dict[str, Any]] = []
     for scene in scenes:
         payload = _scene_payload(root, scene, grains, measure_steps)
@@ -369,8 +375,7 @@ def bench_levers(workdir: str | Path | None = None, *, measure_steps: int = MEAS
         from the baseline, in grain diameters: 0 when the lever does not change the
         arithmetic) and the baseline's LIGGGHTS time split.
     """
-    root = Path(workdir) if workdir is not None else (
-        Path(tempfile.gettempdir()) / "coupler-bench")
+    root = bench_dir(workdir)
     payload = _scene_payload(root, "flowing", GRAINS, measure_steps)
     out = Path(payload["out_dir"])
     d = 2.0 * payload["radius"]

@@ -19,13 +19,13 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
-import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 from coupler import ensemble, pipeline
+from coupler.bench.dem import bench_dir
 from coupler.case import contact
 from coupler.case.config import load_case
 from coupler.resources import cases_dir
@@ -56,9 +56,7 @@ def bench_seeds(workdir: str | Path | None = None) -> list[dict[str, Any]]:
         One row: ``one_seed_wall_s``, ``two_seeds_wall_s`` (the later of the two),
         ``two_seeds_over_one`` and the load averages before each.
     """
-    root = Path(workdir) if workdir is not None else (
-        Path(tempfile.gettempdir()) / "coupler-bench")
-    run = root / "bench-seeds"
+    run = bench_dir(workdir) / "bench-seeds"
     if not (run / "case.toml").exists():
         pipeline.create_run(cases_dir() / "mishra2016.toml", run, overrides=SEED_OVERRIDES)
     dirs = [str(d) for d in ensemble.prepare(run, 3)]
