@@ -285,12 +285,7 @@ def _time_modes(payload: dict[str, Any], out: Path, scene: str, repeats: int, k:
         for mode in MODES:
             loads[mode].append(os.getloadavg()[0])
             res = liggghts.run_in_child(_worker, {**payload, "mode": mode}, out)
-            prev = best.get(mode)
-            if prev is None:
-                best[mode] = res
-            else:
-                for key in ("wall_s", "cpu_s", "drag_refresh_s"):
-                    prev[key] = min(prev[key], res[key])
+            _keep_fastest(best, mode, res, ("wall_s", "cpu_s", "drag_refresh_s"))
     rows: list[dict[str, Any]] = []
     wall: dict[str, float] = {}
     cpu: dict[str, float] = {}
@@ -331,6 +326,15 @@ def _time_modes(payload: dict[str, Any], out: Path, scene: str, repeats: int, k:
         "recording_cost_cpu": cpu["drag_recording"] / cpu["drag"],
     })
     return rows
+
+
+def _keep_fastest(best: dict[str, dict[str, Any]], name: str, res: dict[str, Any],
+                  keys: tuple[str, ...]) -> None:
+    """Keep the first result of ``name`` with the smallest of each timing in ``keys``:
+    on a machine shared with other jobs, interference only ever adds time."""
+    prev = best.setdefault(name, res)
+    for key in keys:
+        prev[key] = min(prev[key], res[key])
 
 
 def _children_cpu() -> float:
@@ -394,13 +398,8 @@ def bench_levers(workdir: str | Path | None = None, *, measure_steps: int = MEAS
             if first and not split:
                 split = loop_breakdown((out / liggghts.LOG_NAME).read_text(errors="replace"))
             res["load_1min"] = load
-            prev = best.get(name)
-            if prev is None:
-                best[name] = res
-            else:
-                for key in ("wall_s", "cpu_s"):
-                    prev[key] = min(prev[key], res[key])
-                prev["load_1min"] = max(prev["load_1min"], load)
+            _keep_fastest(best, name, res, ("wall_s", "cpu_s"))
+            best[name]["load_1min"] = max(best[name]["load_1min"], load)
     base = best[next(iter(LEVERS))]
     x0 = np.asarray(base["x_final"])
     rows = []

@@ -7,8 +7,8 @@ Sections (each can be chosen with ``python -m coupler.bench SECTION ...``):
 * ``flow``     -- each flow model at three mesh sizes, error against the finest
 * ``dem``      -- DEM particle-steps per second, drag-coupling and impact-recording
   overhead ratios, and two seeds on two cores against one seed on one
-* ``levers``   -- cheap LIGGGHTS settings (skin, neighbour checks, sorting,
-  communication) on the production loop, with LIGGGHTS' own time split
+* ``levers``   -- cheap LIGGGHTS settings (skin, neighbour checks, sorting) on the
+  production loop, with LIGGGHTS' own time split
 * ``study``    -- the standard speed/error study on a short flume
 * ``pipeline`` -- the default case end to end, wall time per stage, and what it
   would cost at quartz stiffness (projected)
@@ -168,9 +168,9 @@ def bench_scaling(workdir: Path | None = None) -> list[dict[str, Any]]:
 
 CROSSOVER_FEEDS_M2_S: tuple[float, ...] = (1.06e-7, 1.06e-6, 3.2e-6, 1.06e-5)
 """Feeds of the one-wave smoke flume for the np = 1 / np = 2 crossover: 1x to 100x the
-paper's feed, the flume prefilled (about 40 to 4,000 grains spread along it, as in a
+paper's feed, the flume prefilled (about 80 to 8,000 grains spread along it, as in a
 production run at steady state; fed from empty, every grain would sit in the first
-ranks' slab and the second rank would idle)."""
+rank's slab and the second rank would idle)."""
 
 
 def _dem_scaling(root: Path) -> list[dict[str, Any]]:
@@ -273,23 +273,22 @@ def goals(everything: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
         # 4 seeds on 2 cores: two rounds of two seeds side by side.
         ensemble = upstream + 2.0 * (total - upstream) * seed_r["two_seeds_over_one"]
     rows = [
-        ("1 DEM production / bare (flowing scene)", dem_r.get("production_over_bare"),
-         "<= 1.15", 1.15, "measured"),
-        ("2 two seeds on two cores / one seed", seed_r.get("two_seeds_over_one"),
-         "<= 1.15", 1.15, "measured"),
-        ("3a make run, one seed (s)", total, "<= 300", 300.0, "measured"),
-        ("3b ensemble, 4 seeds, --jobs 2 (s)", ensemble, "<= 600", 600.0,
-         "projected from 3a and goal 2"),
-        ("4 post, 1e6 impacts (s)", post_r.get("total_s"), "<= 2", 2.0, "measured"),
-        ("5 quartz reference, 12 s (s)", quartz.get("quartz_wall_np1_s"), "<= 3600", 3600.0,
+        ("1 DEM production / bare (flowing scene)", dem_r.get("production_over_bare"), 1.15,
+         "measured"),
+        ("2 two seeds on two cores / one seed", seed_r.get("two_seeds_over_one"), 1.15,
+         "measured"),
+        ("3a make run, one seed (s)", total, 300.0, "measured"),
+        ("3b ensemble, 4 seeds, --jobs 2 (s)", ensemble, 600.0, "projected from 3a and goal 2"),
+        ("4 post, 1e6 impacts (s)", post_r.get("total_s"), 2.0, "measured"),
+        ("5 quartz reference, 12 s (s)", quartz.get("quartz_wall_np1_s"), 3600.0,
          "projected from 3a's steps/s"),
     ]
     load = os.getloadavg()
-    return [{"goal": g, "value": v, "target": t,
+    return [{"goal": g, "value": v, "target": f"<= {lim:g}",
              "met": (None if v is None else bool(v <= lim)),
              "how": how if v is not None else "not measured (section not run)",
              "load_1_5_15": f"{load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"}
-            for g, v, t, lim, how in rows]
+            for g, v, lim, how in rows]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
