@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 APT_PKGS := liggghts libliggghts3 openfoam gmsh openmpi-bin
 STAMP := $(VENV)/.deps-stamp
 
-.PHONY: deps case run ensemble sensitivity test bench lint clean
+.PHONY: deps case run ensemble sensitivity speed test bench lint clean
 
 deps: $(STAMP)
 
@@ -35,6 +35,11 @@ ensemble: run
 
 sensitivity: ensemble
 	$(VENV)/bin/coupler study $(RUN) --sensitivity --jobs 2
+
+# The cheaper settings that change the answer, ranked against the same noise
+# (docs/BENCHMARKS.md, "What a faster answer costs").
+speed: ensemble
+	$(VENV)/bin/coupler study $(RUN) --speed --jobs 2
 
 test: deps
 	$(VENV)/bin/python -m pytest -q tests

@@ -20,7 +20,7 @@ from coupler.errors import CaseError, CouplerError, RunError, SolverError
 from coupler.pipeline import STAGES, create_run, run, status
 from coupler.progress import ProgressPrinter
 from coupler.resources import bundled_case, bundled_cases
-from coupler.study import parse_vary, run_sensitivity, run_study
+from coupler.study import parse_vary, run_sensitivity, run_study, sweep_outputs
 from coupler.verification.registry import all_checks
 from post.ensemble import format_ensemble
 
@@ -61,6 +61,9 @@ def _parser() -> argparse.ArgumentParser:
     what.add_argument("--vary", action="append", metavar="KEY=V1,V2,...")
     what.add_argument("--sensitivity", action="store_true",
                       help="the one-at-a-time modelling choices against RUN's ensemble noise")
+    what.add_argument("--speed", action="store_true",
+                      help="the cheaper settings that change the answer (coarser step, softer "
+                           "grains, sparser sampling, shorter window) against the same noise")
     st.add_argument("--reference", metavar="KEY=V", help="default: the most expensive variant")
     st.add_argument("--np", type=int, default=1, dest="nprocs")
     st.add_argument("--jobs", type=int, default=1,
@@ -209,13 +212,15 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace, progress: ProgressPrinter) -> int:
-    if args.sensitivity:
-        ranked = run_sensitivity(args.run, jobs=args.jobs, nprocs=args.nprocs,
+    if args.sensitivity or args.speed:
+        sweep = "speed" if args.speed else "sensitivity"
+        ranked = run_sensitivity(args.run, sweep=sweep, jobs=args.jobs, nprocs=args.nprocs,
                                  progress=progress)
-        cols = ["rank", "factor", "setting", *(c for c in ranked if c.startswith("z_"))]
+        cols = ["rank", "factor", "setting", *(c for c in ranked if c.startswith("z_")),
+                "dem_wall_over_base"]
         print(ranked[cols].to_string(index=False, float_format=lambda x: f"{x:.3g}"))
-        print(f"table: {args.run / 'study' / 'sensitivity.csv'}, figure: "
-              f"{args.run / 'study' / 'tornado.png'}")
+        table, figure = sweep_outputs(args.run, sweep)
+        print(f"table: {table}, figure: {figure}")
         return 0
     table = run_study(args.run, parse_vary(args.vary), reference=args.reference,
                       nprocs=args.nprocs, progress=progress, jobs=args.jobs)

@@ -59,8 +59,10 @@ from coupler.resources import cases_dir, job_count
 
 __all__ = [
     "FACTORS",
+    "ONE_AT_A_TIME",
     "PRESETS",
     "PRESET_SEEDS",
+    "SPEED_LEVERS",
     "STUDY_OVERRIDES",
     "SWEEPS",
     "Sweep",
@@ -77,6 +79,7 @@ __all__ = [
     "sensitivity_points",
     "sensitivity_report",
     "standard_study",
+    "sweep_outputs",
     "variant_metrics",
     "variants",
 ]
@@ -885,57 +888,97 @@ strict impact filter, a twice as hard mortar and a grain 4x stiffer (contact tim
 0.57x, so 1.7x the DEM steps)."""
 
 
-def sensitivity_points() -> dict[str, tuple[str, str, tuple[str, ...]]]:
-    """{variant directory name: (factor, setting, overrides)} of :data:`SENSITIVITY`."""
+SPEED_LEVERS: tuple[tuple[str, str, str], ...] = (
+    # The slowest first, so that two workers finish together.
+    ("sampling interval", "dem.impact_sample_steps", "15"),
+    ("time step", "dem.dt_over_contact_time", "0.05"),
+    ("grain stiffness", "dem.grain_youngs_modulus_pa", "1.25e6"),
+    ("recorded window", "dem.duration_s", "6"),
+)
+"""(factor, key, value) of the cheaper settings that change the answer (issue #16), each
+one run on the base seed, ranked against the seed noise as :data:`SENSITIVITY` is:
+impact samples every T/2 instead of every T/3 (the longest interval the detector
+allows; a third fewer samples), a step of T/20 instead of T/30 (two thirds of the
+steps), a grain 4x softer (contact time 1.74x, so 0.57x the steps; a 1 m/s impact
+overlaps the wall by 8 % of d) and half the recorded window (6 s)."""
+
+ONE_AT_A_TIME: dict[str, tuple[tuple[str, str, str], ...]] = {
+    "sensitivity": SENSITIVITY,
+    "speed": SPEED_LEVERS,
+}
+"""The named one-at-a-time sweeps of ``coupler study RUN --sensitivity`` / ``--speed``."""
+
+_FIGURE = {"sensitivity": "tornado.png", "speed": "tornado-speed.png"}
+
+
+def sensitivity_points(sweep: str = "sensitivity"
+                       ) -> dict[str, tuple[str, str, tuple[str, ...]]]:
+    """{variant directory: (factor, setting, overrides)} of a sweep of :data:`ONE_AT_A_TIME`."""
     out = {}
-    for factor, key, value in SENSITIVITY:
+    for factor, key, value in _sweep(sweep):
         var = Variant((f"{key}={value}",))
         out[var.dirname] = (factor, f"{key}={value}", var.overrides)
     return out
 
 
-def run_sensitivity(run_dir: str | Path, *, jobs: int | None = None, nprocs: int = 1,
-                    progress: ProgressCallback | None = None) -> pd.DataFrame:
-    """Run the :data:`SENSITIVITY` changes of RUN and rank them against its seed noise.
+def _sweep(name: str) -> tuple[tuple[str, str, str], ...]:
+    if name not in ONE_AT_A_TIME:
+        raise pipeline.RunError(f"sweep {name!r}: not one of {', '.join(ONE_AT_A_TIME)}")
+    return ONE_AT_A_TIME[name]
 
-    The variants go to ``RUN/study/`` (``results-sensitivity.csv``), ``jobs`` at a
-    time; the ranked table and tornado figure to ``RUN/study/sensitivity.csv``,
-    ``sensitivity.md`` and ``tornado.png`` (:func:`sensitivity_report`).  RUN needs
-    its ensemble first (``coupler ensemble RUN --seeds 4``): it is the noise floor.
+
+def sweep_outputs(run_dir: str | Path, sweep: str = "sensitivity") -> tuple[Path, Path]:
+    """Where a sweep's ranked table (``.csv``; a ``.md`` beside it) and figure go."""
+    study = Path(run_dir) / "study"
+    _sweep(sweep)
+    return study / f"{sweep}.csv", study / _FIGURE[sweep]
+
+
+def run_sensitivity(run_dir: str | Path, *, sweep: str = "sensitivity", jobs: int | None = None,
+                    nprocs: int = 1, progress: ProgressCallback | None = None) -> pd.DataFrame:
+    """Run a sweep of RUN (:data:`SENSITIVITY` by default) and rank it against its seed noise.
+
+    The variants go to ``RUN/study/`` (``results-<sweep>.csv``), ``jobs`` at a time; the
+    ranked table and tornado figure to :func:`sweep_outputs` (for the sensitivity sweep
+    ``RUN/study/sensitivity.csv``, ``sensitivity.md`` and ``tornado.png``;
+    :func:`sensitivity_report`).  RUN needs its ensemble first (``coupler ensemble RUN
+    --seeds 4``): it is the noise floor.  Variants already run (by either sweep) are
+    reused.
 
     Raises:
-        RunError: No ensemble or base post summary (checked before any variant runs),
-            or every variant failed.
+        RunError: An unknown sweep, no ensemble or base post summary (checked before any
+            variant runs), or every variant failed.
     """
     run = Path(run_dir)
+    pts = sensitivity_points(sweep)
     _sensitivity_inputs(run)  # before any variant runs
-    pts = sensitivity_points()
-    run_study(run, {}, points=[ov for _, _, ov in pts.values()], tag="sensitivity",
+    run_study(run, {}, points=[ov for _, _, ov in pts.values()], tag=sweep,
               jobs=jobs, nprocs=nprocs, progress=progress)
-    return sensitivity_report(run)
+    return sensitivity_report(run, sweep=sweep)
 
 
 def sensitivity_report(run_dir: str | Path, points: dict[str, tuple[str, str]] | None = None,
-                       ) -> pd.DataFrame:
+                       *, sweep: str = "sensitivity") -> pd.DataFrame:
     """Rank finished one-at-a-time variants against the seed noise of RUN's ensemble.
 
     Reads ``RUN/study/<variant>/post/summary.json`` of every variant (run them with
     :func:`run_study` and the overrides of :func:`sensitivity_points`), the base
     numbers from ``RUN/post/summary.json`` and the noise (sd and n of each headline
-    number) from ``RUN/ensemble/summary.json``; writes ``RUN/study/sensitivity.csv``
-    (with each variant's DEM wall time against the base's), ``sensitivity.md`` and
-    ``tornado.png`` (:mod:`post.sensitivity`).
+    number) from ``RUN/ensemble/summary.json``; writes the table of
+    :func:`sweep_outputs` (with each variant's DEM wall time against the base's), its
+    Markdown beside it and the tornado figure (:mod:`post.sensitivity`).
 
     Args:
         run_dir: The base run (default case, base seed) with its ensemble.
-        points: {variant directory name: (factor, setting)}; default
+        points: {variant directory name: (factor, setting)}; default the sweep's
             :func:`sensitivity_points`.
+        sweep: Which of :data:`ONE_AT_A_TIME` (names the outputs).
 
     Returns:
         The ranked table.
 
     Raises:
-        RunError: No ensemble summary or no base post summary.
+        RunError: An unknown sweep, no ensemble summary or no base post summary.
     """
     from post.ensemble import HEADLINE
     from post.sensitivity import (
@@ -947,10 +990,11 @@ def sensitivity_report(run_dir: str | Path, points: dict[str, tuple[str, str]] |
     )
 
     run = Path(run_dir)
+    csv_path, figure = sweep_outputs(run, sweep)
     noise, base = _sensitivity_inputs(run)
     base_value = {m: HEADLINE[m][1](base) for m in METRICS}
     if points is None:
-        points = {k: (f, s) for k, (f, s, _) in sensitivity_points().items()}
+        points = {k: (f, s) for k, (f, s, _) in sensitivity_points(sweep).items()}
     # A variant that failed or was stopped is a row without numbers, not a lost report.
     rows = study_rows(run / "study", points, missing_ok=True)
     table = sensitivity_table(rows, base_value, noise["headline"])
@@ -961,11 +1005,11 @@ def sensitivity_report(run_dir: str | Path, points: dict[str, tuple[str, str]] |
     table["dem_wall_s"] = [_stage_wall(run / "study" / dirname[(f, st)], "dem")
                            for f, st in zip(table["factor"], table["setting"], strict=True)]
     table["dem_wall_over_base"] = table["dem_wall_s"] / base_dem
-    table.to_csv(run / "study" / "sensitivity.csv", index=False, float_format="%.6g")
-    (run / "study" / "sensitivity.md").write_text(
+    table.to_csv(csv_path, index=False, float_format="%.6g")
+    csv_path.with_suffix(".md").write_text(
         markdown_table(table, base_value=base_value),
         encoding="utf-8")
-    tornado_figure(table, run / "study" / "tornado.png")
+    tornado_figure(table, figure)
     return table
 
 

@@ -499,10 +499,11 @@ def test_sensitivity_needs_the_ensemble_first(tmp_path: Path,
     from coupler.cli import main
 
     run = _case_only_run(tmp_path)
-    assert main(["study", str(run), "--sensitivity", "--jobs", "2"]) != 0
-    err = capsys.readouterr().err
-    assert "ensemble" in err and "Traceback" not in err
-    assert not (run / "study").exists()
+    for sweep in ("--sensitivity", "--speed"):
+        assert main(["study", str(run), sweep, "--jobs", "2"]) != 0
+        err = capsys.readouterr().err
+        assert "ensemble" in err and "Traceback" not in err
+        assert not (run / "study").exists()
 
 
 for _test in (test_results_csv_columns_and_reference, test_speedups_follow_wall_times,

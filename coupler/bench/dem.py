@@ -348,6 +348,7 @@ LEVERS: dict[str, tuple[str, ...]] = {
     "skin 2 d": ("neighbor {two_d} bin", "neigh_modify delay 0 binsize {binsize}"),
     "neighbour check every 5 steps": ("neigh_modify delay 0 every 5 check yes binsize {binsize}",),
     "atom_modify sort 1000": ("atom_modify sort 1000 0.0",),
+    "neighbour pages at LIGGGHTS' default size": ("neigh_modify one 2000 page 100000",),
 }
 """The cheap LIGGGHTS settings tried on the production loop (``drag_recording``) of the
 flowing scene; ``{half_d}``, ``{two_d}`` and ``{binsize}`` are filled from the case.

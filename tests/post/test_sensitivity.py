@@ -125,3 +125,37 @@ def test_sensitivity_report_from_a_study_and_its_ensemble(tmp_path: Path) -> Non
     assert top[0] == "| 1" and top[2] == f"**{1e3 * 4 * floor_w:+.3g} [{1e3 * floor_w:.2g}]**"
     assert md[-1].split(" | ")[2] == f"{0.0:+.3g} [{1e3 * floor_w:.2g}]"  # within the noise
     assert md[2].rstrip(" |").endswith("9.00")
+
+
+def test_speed_sweep_writes_its_own_table_and_figure(tmp_path: Path) -> None:
+    from coupler import pipeline
+    from coupler.study import SPEED_LEVERS, sensitivity_points, sensitivity_report, sweep_outputs
+
+    run = tmp_path / "run"
+    for sub in ("post", "ensemble", "dem"):
+        (run / sub).mkdir(parents=True)
+    (run / "post" / "summary.json").write_text(json.dumps(_summary(1e-3, 0.0, 0.6)))
+    (run / "ensemble" / "summary.json").write_text(json.dumps({"headline": NOISE}))
+    (run / "dem" / "stage.json").write_text(json.dumps({"wall_s": 200.0}))
+    points = sensitivity_points("speed")
+    assert list(points) == [f"{k}={v}" for _, k, v in SPEED_LEVERS]
+    assert not set(points) & set(sensitivity_points())
+    floor_w = T975_3 * math.sqrt(2) * 1e-4
+    for k, name in enumerate(points):
+        vdir = run / "study" / name
+        (vdir / "post").mkdir(parents=True)
+        (vdir / "dem").mkdir()
+        # lever k moves the maximum width by 2k floors at half the base's DEM time
+        (vdir / "post" / "summary.json").write_text(json.dumps(
+            _summary(1e-3 - 2 * k * floor_w, 0.0, 0.6)))
+        (vdir / "dem" / "stage.json").write_text(json.dumps({"wall_s": 100.0}))
+    table = sensitivity_report(run, sweep="speed")
+    csv, figure = sweep_outputs(run, "speed")
+    assert (csv.name, figure.name) == ("speed.csv", "tornado-speed.png")
+    assert figure.read_bytes()[:4] == b"\x89PNG" and csv.with_suffix(".md").exists()
+    assert not (run / "study" / "sensitivity.csv").exists()
+    assert table["z_max_width_m"].tolist() == pytest.approx(
+        [-2.0 * k for k in range(len(points))][::-1])
+    assert table["dem_wall_over_base"].tolist() == pytest.approx([0.5] * len(points))
+    with pytest.raises(pipeline.RunError, match="sweep 'fast'"):
+        sensitivity_report(run, sweep="fast")

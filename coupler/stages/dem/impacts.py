@@ -174,25 +174,25 @@ class ImpactDetector:
         Returns:
             The new impacts to record (possibly empty).
         """
-        rid = rows[:, _C_ID].astype(np.int64)
-        mesh = rows[:, _C_MESH].astype(np.int64)
-        keys = rid * _MESH_SLOTS + mesh
+        # One key per row, computed in floats (exact: ids < 2^49) to save two array
+        # passes; a few hundred rows per sample make every numpy call count.
+        keys = (rows[:, _C_ID] * _MESH_SLOTS + rows[:, _C_MESH]).astype(np.int64)
+        order = keys.argsort()
+        sk = keys[order]
         # A grain touching several triangles of one mesh (an edge, a fold) is one
         # contact: the deepest row stands for it (then the lowest triangle), whatever
         # order LIGGGHTS lists them in, which differs between MPI decompositions.
         # Most samples have one row per pair, and skip the sort by depth.
-        order = np.argsort(keys)
-        sk = keys[order]
-        lead = np.ones(len(sk), dtype=bool)
-        lead[1:] = sk[1:] != sk[:-1]
-        if not lead.all():
+        if len(sk) > 1 and (sk[1:] == sk[:-1]).any():
             off = rows[:, _C_CENTRE] - rows[:, _C_POINT]
             centre_dist2 = np.einsum("ij,ij->i", off, off)
             order = np.lexsort((rows[:, _C_TRI], centre_dist2, keys))
             sk = keys[order]
+            lead = np.ones(len(sk), dtype=bool)
             lead[1:] = sk[1:] != sk[:-1]
-        first = order[lead]
-        ukeys = sk[lead]
+            first, ukeys = order[lead], sk[lead]
+        else:
+            first, ukeys = order, sk
         is_new = ~_isin_sorted(ukeys, self._prev_keys)
         look_ids, look_v = self.prev_ids, self.prev_v
         if comm is not None and comm.Get_size() > 1:
@@ -201,9 +201,11 @@ class ImpactDetector:
             if len(extra_ids):
                 look_ids = np.concatenate([self.prev_ids, extra_ids])
                 look_v = np.concatenate([self.prev_v.reshape(-1, 3), extra_v])
-        if np.any(is_new):
-            sel = first[is_new]
-            batch = self._build(t, rows[sel], rid[sel], mesh[sel], look_ids, look_v)
+        new = is_new.nonzero()[0]
+        if len(new):
+            nkeys = ukeys[new]
+            batch = self._build(t, rows[first[new]], nkeys // _MESH_SLOTS,
+                                nkeys % _MESH_SLOTS, look_ids, look_v)
         else:
             batch = _empty_batch(t)
         self._prev_keys = ukeys
@@ -345,7 +347,8 @@ def _isin_sorted(keys: NDArray[np.int64], sorted_keys: NDArray[np.int64]) -> NDA
     """``np.isin`` against a sorted unique array (binary search)."""
     if not len(sorted_keys):
         return np.zeros(len(keys), dtype=bool)
-    pos = np.minimum(np.searchsorted(sorted_keys, keys), len(sorted_keys) - 1)
+    pos = sorted_keys.searchsorted(keys)
+    pos[pos == len(sorted_keys)] = len(sorted_keys) - 1
     return sorted_keys[pos] == keys
 
 

@@ -423,15 +423,17 @@ class FlowSampler:
                 s, n, zeta = self._clamp(s, n, zeta)
             out[b] = self._velocity_chunk(s, n, zeta, ct, st, depth_averaged).T
         bad = self.inverse.fix(px, py, ok, loc)
-        s, n = loc[0], loc[1]
-        zeta = pz + self.slope * s
-        if clamp:
-            s, n, zeta = self._clamp(s, n, zeta)
-        else:
-            self._check_inside(s, n, zeta, pts)
+        if not clamp:
+            self._check_inside(loc[0], loc[1], pz + self.slope * loc[0], pts)
         if np.any(bad):
-            out[bad] = self._velocity_chunk(s[bad], n[bad], zeta[bad], loc[2, bad],
-                                            loc[3, bad], depth_averaged).T
+            # Everything here is elementwise: the points the fast inverse could not
+            # serve are redone alone (the DEM's drag refresh rarely has any).
+            s, n = loc[0, bad], loc[1, bad]
+            zeta = pz[bad] + self.slope * s
+            if clamp:
+                s, n, zeta = self._clamp(s, n, zeta)
+            out[bad] = self._velocity_chunk(s, n, zeta, loc[2, bad], loc[3, bad],
+                                            depth_averaged).T
         return out
 
     def _clamp(self, s: FloatArray, n: FloatArray, zeta: FloatArray
