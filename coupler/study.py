@@ -892,21 +892,24 @@ SPEED_LEVERS: tuple[tuple[str, str, str], ...] = (
     # The slowest first, so that two workers finish together.
     ("sampling interval", "dem.impact_sample_steps", "15"),
     ("time step", "dem.dt_over_contact_time", "0.05"),
-    ("grain stiffness", "dem.grain_youngs_modulus_pa", "1.25e6"),
+    # Both: at T/20 a sample every T/2 is every 10 steps.
+    ("time step and sampling", "dem.dt_over_contact_time", "0.05 dem.impact_sample_steps=10"),
     ("recorded window", "dem.duration_s", "6"),
 )
 """(factor, key, value) of the cheaper settings that change the answer (issue #16), each
 one run on the base seed, ranked against the seed noise as :data:`SENSITIVITY` is:
 impact samples every T/2 instead of every T/3 (the longest interval the detector
-allows; a third fewer samples), a step of T/20 instead of T/30 (two thirds of the
-steps), a grain 4x softer (contact time 1.74x, so 0.57x the steps; a 1 m/s impact
-overlaps the wall by 8 % of d) and half the recorded window (6 s)."""
+allows: a third fewer samples; the drag refresh moves from 100 to 105 steps, the
+nearest multiple), a step of T/20 instead of T/30 (two thirds of the steps), both
+together, and half the recorded window (6 s).  A value may carry further
+``key=value`` overrides after a space.  A softer grain is not among them: 5e6 Pa, the
+default, is the lowest ``dem.grain_youngs_modulus_pa`` a case accepts."""
 
 ONE_AT_A_TIME: dict[str, tuple[tuple[str, str, str], ...]] = {
     "sensitivity": SENSITIVITY,
     "speed": SPEED_LEVERS,
 }
-"""The named one-at-a-time sweeps of ``coupler study RUN --sensitivity`` / ``--speed``."""
+"""The named sweeps of ``coupler study RUN --sensitivity`` / ``--speed``."""
 
 _FIGURE = {"sensitivity": "tornado.png", "speed": "tornado-speed.png"}
 
@@ -916,8 +919,9 @@ def sensitivity_points(sweep: str = "sensitivity"
     """{variant directory: (factor, setting, overrides)} of a sweep of :data:`ONE_AT_A_TIME`."""
     out = {}
     for factor, key, value in _sweep(sweep):
-        var = Variant((f"{key}={value}",))
-        out[var.dirname] = (factor, f"{key}={value}", var.overrides)
+        first, *more = value.split(" ")
+        var = Variant((f"{key}={first}", *more))
+        out[var.dirname] = (factor, " ".join(var.overrides), var.overrides)
     return out
 
 

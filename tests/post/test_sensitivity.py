@@ -138,7 +138,13 @@ def test_speed_sweep_writes_its_own_table_and_figure(tmp_path: Path) -> None:
     (run / "ensemble" / "summary.json").write_text(json.dumps({"headline": NOISE}))
     (run / "dem" / "stage.json").write_text(json.dumps({"wall_s": 200.0}))
     points = sensitivity_points("speed")
-    assert list(points) == [f"{k}={v}" for _, k, v in SPEED_LEVERS]
+    assert len(points) == len(SPEED_LEVERS)
+    assert next(iter(points)) == "dem.impact_sample_steps=15"
+    # the combined row: two overrides, one variant directory, the setting spelled out
+    factor, setting, overrides = list(points.values())[2]
+    assert factor == "time step and sampling"
+    assert overrides == ("dem.dt_over_contact_time=0.05", "dem.impact_sample_steps=10")
+    assert setting == " ".join(overrides) and list(points)[2] == "__".join(overrides)
     assert not set(points) & set(sensitivity_points())
     floor_w = T975_3 * math.sqrt(2) * 1e-4
     for k, name in enumerate(points):

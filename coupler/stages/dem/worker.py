@@ -332,7 +332,8 @@ def prepare_stage(case: Case, run_dir: Path, out_dir: Path, resume: bool,
     # precedes it (the oblique check holds up to T/2; each sample is a `run` call).
     k_max = max(1, math.floor(cs.contact_time / (3.0 * dt)))
     k = dem.impact_sample_steps if dem.impact_sample_steps is not None else k_max
-    if k * dt > 0.5 * cs.contact_time:
+    # 1e-9: K dt = T/2 exactly (K = 10 at dt = T/20) must not fail on round-off.
+    if k * dt > 0.5 * cs.contact_time * (1.0 + 1e-9):
         raise DEMError(
             f"dem.impact_sample_steps = {k}: sampling interval {k * dt:.3g} s exceeds half "
             f"the contact time T = {cs.contact_time:.3g} s; impacts would be missed")

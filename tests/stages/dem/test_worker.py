@@ -178,6 +178,20 @@ def test_prepare_places_the_lid_and_the_feed_box(tmp_path: Path, mode: str) -> N
     assert plan.coupling_steps % plan.sample_steps == 0
 
 
+def test_sampling_at_exactly_half_the_contact_time_is_allowed(tmp_path: Path) -> None:
+    # K dt = T/2 is the detector's limit: K = 10 at dt = T/20 is allowed whatever the
+    # round-off of 10 * 0.05 T (at E = 1.2e7 it lands above T/2), K = 11 is not.
+    stiff = "dem.grain_youngs_modulus_pa=1.2e7"
+    ok = small_case(stiff, "dem.dt_over_contact_time=0.05", "dem.impact_sample_steps=10")
+    run = make_run(ok, tmp_path / "run")
+    plan = dem.prepare_stage(ok, run, tmp_path / "out", resume=False)
+    assert plan.sample_steps == 10
+    assert plan.sample_steps * plan.dt == pytest.approx(plan.contact["contact_time_s"] / 2)
+    over = small_case(stiff, "dem.dt_over_contact_time=0.05", "dem.impact_sample_steps=11")
+    with pytest.raises(DEMError, match="impact_sample_steps = 11"):
+        dem.prepare_stage(over, run, tmp_path / "out2", resume=False)
+
+
 def test_missing_geometry_is_a_demerror(tmp_path: Path) -> None:
     with pytest.raises(DEMError, match="geometry"):
         dem.run_dem(small_case(), tmp_path, tmp_path / "dem")
