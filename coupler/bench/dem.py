@@ -34,7 +34,10 @@ Modes:
   every coupling interval;
 * ``drag_zero_recording``: the production loop with the drag factor zero: every
   operation of a production run on the bare run's trajectories (checked, as for
-  ``drag_zero``).
+  ``drag_zero``);
+* ``floor``: LIGGGHTS' own part of that loop: the drag fixes (factor zero, set once),
+  ``run`` calls of ``K`` steps and the wall-contact compute after each (it re-runs the
+  whole wall pass), no Python sample or refresh.
 
 Ratios per scene: ``drag_overhead = drag_zero / bare`` (the issue's target
 <= 1.3: the mapped drag against the bare DEM on the same grains, walls and
@@ -47,7 +50,8 @@ is cut into ``run`` calls of ``K`` steps for the impact sampling anyway),
 drag``, ``chunking_cost = bare_chunked / bare`` and ``production_over_bare =
 drag_zero_recording / bare`` (the whole production loop, coupling and recording, on
 the same trajectories: the issue's goal <= 1.15; ``production_physics_over_bare``
-is ``drag_recording / bare``, with the drag's own motion), from wall times and
+is ``drag_recording / bare``, with the drag's own motion; ``production_floor_over_bare =
+floor / bare`` is what is left with no Python at all), from wall times and
 (``_cpu``) from CPU times.  Each variant runs in its own child process
 (:func:`coupler.adapters.liggghts.run_in_child`), one after the other, in :data:`REPEATS`
 rounds; the fastest time of each mode is kept.
@@ -102,7 +106,7 @@ SETTLE_STEPS = 1000
 MEASURE_STEPS = 30000
 REPEATS = 3
 MODES = ("bare", "bare_chunked", "bare_recording", "drag_static", "drag_zero", "drag",
-         "drag_zero_recording", "drag_recording")
+         "drag_zero_recording", "drag_recording", "floor")
 SCENES = ("flowing", "packed")
 
 
@@ -144,7 +148,7 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
         lmp.setup()
         drag = None if mode.startswith("bare") else dem.DragCoupling(
             p["case"], p["flow_dir"],
-            0.0 if mode.startswith("drag_zero") else p["drag_factor"])
+            0.0 if mode.startswith("drag_zero") or mode == "floor" else p["drag_factor"])
         if drag is not None:
             drag.refresh(lmp)
         lmp.run(p["settle_steps"])
@@ -168,6 +172,13 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
                 lmp.run(ck)
                 if drag is not None:
                     drag.refresh(lmp)
+        elif mode == "floor":
+            # What LIGGGHTS alone does in the production loop: the drag fixes (zero
+            # drag, set once), K-step runs and the contact compute each sample, which
+            # re-runs the whole wall pass (FixWallGran::post_force_pgl); no Python.
+            for _ in range(n // k):
+                lmp.run(k)
+                rows += wall_contact_count(lmp)
         else:
             step = 0
             for _ in range(n // k):
@@ -183,7 +194,7 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
         if mode in ("bare", "drag_static"):
             steps = n
         else:
-            chunk = k if mode.endswith("_recording") else ck
+            chunk = k if mode.endswith("_recording") or mode == "floor" else ck
             steps = (n // chunk) * chunk
         natoms1 = lmp.natoms()
         order = np.argsort(lmp.atom_ids())
@@ -195,7 +206,8 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
             lmp.command(f"run {int(p['breakdown'])} pre no post yes")
     return {"mode": mode, "grains": 0.5 * (natoms0 + natoms1), "grains_start": natoms0,
             "steps": steps, "wall_s": wall, "cpu_s": cpu, "impacts": sampled,
-            "contact_rows": rows / max(1, n // k) if mode.endswith("_recording") else None,
+            "contact_rows": (rows / max(1, n // k)
+                             if mode.endswith("_recording") or mode == "floor" else None),
             "state": hashlib.sha256(state.tobytes()).hexdigest()[:16],
             "x_final": state.tolist() if p.get("return_state") else None,
             "drag_refresh_s": drag.time_s if drag is not None else 0.0}
@@ -318,6 +330,10 @@ def _time_modes(payload: dict[str, Any], out: Path, scene: str, repeats: int, k:
         "production_same_trajectory": (best["drag_zero_recording"]["state"]
                                        == best["bare"]["state"]),
         "production_physics_over_bare": wall["drag_recording"] / wall["bare"],
+        # The production loop with no Python at all: what LIGGGHTS' library interface
+        # leaves of goal 1 (the drag fixes, K-step runs, the contact compute).
+        "production_floor_over_bare": wall["floor"] / wall["bare"],
+        "floor_same_trajectory": best["floor"]["state"] == best["bare"]["state"],
         "production_over_bare_cpu": cpu["drag_zero_recording"] / cpu["bare"],
         # CPU-time ratios: what the ratios are worth on a machine shared with other jobs.
         "drag_overhead_cpu": cpu["drag_zero"] / cpu["bare"],

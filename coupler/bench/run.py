@@ -275,6 +275,8 @@ def goals(everything: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
     rows = [
         ("1 DEM production / bare (flowing scene)", dem_r.get("production_over_bare"), 1.15,
          "measured"),
+        ("1f the same loop without Python / bare", dem_r.get("production_floor_over_bare"),
+         1.15, "measured: LIGGGHTS' share of goal 1 (drag fixes, K-step runs, contact compute)"),
         ("2 two seeds on two cores / one seed", seed_r.get("two_seeds_over_one"), 1.15,
          "measured"),
         ("3a make run, one seed (s)", total, 300.0, "measured"),

@@ -33,15 +33,21 @@ def test_bench_modes_and_zero_drag_control(tmp_path: Path) -> None:
     assert by_mode["drag_recording"]["state"] == by_mode["drag"]["state"]
     # The production loop's control: coupling and recording on the bare trajectories.
     assert by_mode["drag_zero_recording"]["state"] == by_mode["bare"]["state"]
+    # LIGGGHTS' own part of it (no Python sample) on the same trajectories too.
+    assert by_mode["floor"]["state"] == by_mode["bare"]["state"]
     ratios = by_mode["ratios"]
+    assert ratios["floor_same_trajectory"] is True
+    assert ratios["production_floor_over_bare"] == pytest.approx(
+        by_mode["floor"]["wall_s"] / by_mode["bare"]["wall_s"])
     assert ratios["drag_zero_same_trajectory"] is True
     assert ratios["production_same_trajectory"] is True
     assert ratios["production_over_bare"] == pytest.approx(
         by_mode["drag_zero_recording"]["wall_s"] / by_mode["bare"]["wall_s"])
     for key in ("drag_overhead", "drag_overhead_physics", "recording_cost", "chunking_cost"):
         assert math.isfinite(ratios[key]) and ratios[key] > 0
-    # Only the recording modes read the wall contacts (the grains are still settling
-    # onto the bed here, so the counts themselves are near zero).
+    # Only the recording modes and the floor read the wall contacts (the grains are
+    # still settling onto the bed here, so the counts themselves are near zero).
     for mode in dem_bench.MODES:
         rows_per_sample = by_mode[mode]["contact_rows"]
-        assert (rows_per_sample is None) == (not mode.endswith("_recording"))
+        reads = mode.endswith("_recording") or mode == "floor"
+        assert (rows_per_sample is None) == (not reads)

@@ -42,7 +42,8 @@ def test_quartz_projection_needs_a_finished_dem(tmp_path: Path) -> None:
 
 def test_goals_read_the_sections_and_project_the_ensemble() -> None:
     everything = {
-        "dem": [{"scene": "flowing", "mode": "ratios", "production_over_bare": 1.6},
+        "dem": [{"scene": "flowing", "mode": "ratios", "production_over_bare": 1.6,
+                 "production_floor_over_bare": 1.2},
                 {"scene": "seeds", "two_seeds_over_one": 1.1}],
         "post": [{"total_s": 1.5}],
         "pipeline": [{"stage": "geometry", "wall_s": 1.0}, {"stage": "flow", "wall_s": 59.0},
@@ -52,6 +53,7 @@ def test_goals_read_the_sections_and_project_the_ensemble() -> None:
     }
     rows = {r["goal"][:2]: r for r in goals(everything)}
     assert rows["1 "]["value"] == 1.6 and rows["1 "]["met"] is False
+    assert rows["1f"]["value"] == 1.2 and rows["1f"]["met"] is False
     assert rows["2 "]["value"] == 1.1 and rows["2 "]["met"] is True
     assert rows["3a"]["value"] == 300.0 and rows["3a"]["met"] is True
     # Upstream once, then two rounds of two seeds side by side.
