@@ -26,6 +26,7 @@ import json
 import logging
 import math
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -97,21 +98,36 @@ def bench_study(workdir: Path | None = None) -> list[dict[str, Any]]:
     return list(standard_study(workdir))
 
 
-def bench_pipeline(case: Path = CASES / "mishra2016.toml") -> list[dict[str, Any]]:
+def bench_pipeline(workdir: Path | None = None, case: Path = CASES / "mishra2016.toml"
+                   ) -> list[dict[str, Any]]:
+    """``make run`` of ``case`` end to end in a fresh directory: ``workdir/pipeline-run``
+    (kept, to compare its records with another build's) or a temporary one."""
+    with tempfile.TemporaryDirectory(prefix="bench-run-") as tmp:
+        run = Path(tmp) / "run" if workdir is None else Path(workdir) / "pipeline-run"
+        if run.exists():
+            shutil.rmtree(run)
+        return _pipeline_rows(case, run)
+
+
+def _pipeline_rows(case: Path, run: Path) -> list[dict[str, Any]]:
     from coupler import pipeline
 
-    with tempfile.TemporaryDirectory(prefix="bench-run-") as tmp:
-        run = Path(tmp) / "run"
-        t0 = time.perf_counter()
-        pipeline.create_run(case, run)
-        t_geom = time.perf_counter() - t0
-        results = pipeline.run(run)
-        rows = [{"stage": "geometry", "wall_s": t_geom}]
-        rows += [{"stage": st, "wall_s": r["wall_s"]} for st, r in results.items()
-                 if st != "geometry"]
-        rows.append({"stage": "total", "wall_s": sum(r["wall_s"] for r in rows)})
-        rows.append({"stage": "quartz (projected, np = 1)", **seeds.quartz_projection(run)})
-        return rows
+    t0 = time.perf_counter()
+    pipeline.create_run(case, run)
+    t_geom = time.perf_counter() - t0
+    results = pipeline.run(run)
+    rows = [{"stage": "geometry", "wall_s": t_geom}]
+    rows += [{"stage": st, "wall_s": r["wall_s"]} for st, r in results.items()
+             if st != "geometry"]
+    rows.append({"stage": "total", "wall_s": sum(r["wall_s"] for r in rows)})
+    try:
+        probe = seeds.quartz_probe(run, run.parent / f"{run.name}-quartz-probe")
+    except Exception as exc:  # the projection falls back on the default run's rate
+        log.warning("quartz probe failed (%s): projecting from the default run", exc)
+        probe = None
+    rows.append({"stage": "quartz (projected, np = 1)",
+                 **seeds.quartz_projection(run, probe)})
+    return rows
 
 
 SCALING_CASES: tuple[tuple[str, Path, tuple[str, ...]], ...] = (
@@ -245,7 +261,7 @@ SECTIONS: dict[str, Callable[..., list[dict[str, Any]]]] = {
 }
 
 
-_WITH_WORKDIR = ("flow", "dem", "levers", "study", "scaling")
+_WITH_WORKDIR = ("flow", "dem", "levers", "study", "scaling", "pipeline")
 
 
 def _row(rows: list[dict[str, Any]] | None, **match: Any) -> dict[str, Any]:
@@ -283,7 +299,7 @@ def goals(everything: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
         ("3b ensemble, 4 seeds, --jobs 2 (s)", ensemble, 600.0, "projected from 3a and goal 2"),
         ("4 post, 1e6 impacts (s)", post_r.get("total_s"), 2.0, "measured"),
         ("5 quartz reference, 12 s (s)", quartz.get("quartz_wall_np1_s"), 3600.0,
-         "projected from 3a's steps/s"),
+         f"projected from the {quartz.get('rate_from', 'default run')}'s steps/s"),
     ]
     load = os.getloadavg()
     return [{"goal": g, "value": v, "target": f"<= {lim:g}",

@@ -10,8 +10,9 @@ can make it exceed 1.
 
 :func:`quartz_projection` is what the default case would cost at quartz stiffness
 (``dem.grain_youngs_modulus_pa = grain.youngs_modulus_pa``, dt = T/30): its step
-count from the contact mechanics, at the steps per second a finished default run
-measured, on one rank and, assuming ideal strong scaling, on 32.
+count from the contact mechanics, on one rank and, assuming ideal strong scaling, on
+32, at the steps per second of :func:`quartz_probe` (a short window of the same case
+at quartz stiffness, measured) or, without one, of the finished default run.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
+import shutil
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -30,7 +32,8 @@ from coupler.case import contact
 from coupler.case.config import load_case
 from coupler.resources import cases_dir
 
-__all__ = ["SEED_OVERRIDES", "bench_seeds", "quartz_projection"]
+__all__ = ["QUARTZ_PROBE_S", "SEED_OVERRIDES", "bench_seeds", "quartz_probe",
+           "quartz_projection"]
 
 SEED_OVERRIDES: tuple[str, ...] = (
     "meta.name=bench-seeds", "dem.spinup_s=0.5", "dem.duration_s=1.0",
@@ -77,8 +80,51 @@ def bench_seeds(workdir: str | Path | None = None) -> list[dict[str, Any]]:
              "load_1min_before_two": load2}]
 
 
-def quartz_projection(run_dir: str | Path) -> dict[str, Any]:
-    """DEM cost of ``run_dir``'s case at quartz stiffness, from its measured steps per second.
+QUARTZ_PROBE_S = 0.1
+"""Simulated seconds of :func:`quartz_probe` (1.04 M steps of 96 ns on the default case)."""
+
+
+def quartz_probe(run_dir: str | Path, out_dir: str | Path,
+                 duration_s: float = QUARTZ_PROBE_S) -> dict[str, Any]:
+    """The DEM of ``run_dir``'s case at quartz stiffness for ``duration_s``, measured.
+
+    The probe is a new run in ``out_dir`` (replaced if there) with ``run_dir``'s geometry
+    and flow, recording from the prefilled flume at once (no spin-up): the production
+    loop at the quartz time step, so its steps per second are the quartz run's.
+
+    Returns:
+        The probe's DEM summary (``steps``, ``wall_s``, ``steps_per_s``, ...).
+
+    Raises:
+        RunError: ``run_dir`` has no finished flow stage, or the probe failed.
+    """
+    run, probe = Path(run_dir), Path(out_dir)
+    if pipeline.read_json(run / "flow" / "stage.json") is None:
+        raise pipeline.RunError(f"{run} has no finished flow stage")
+    case = pipeline.load_run_case(run)
+    if probe.exists():
+        shutil.rmtree(probe)
+    pipeline.create_run(run / "case.toml", probe, overrides=(
+        f"dem.grain_youngs_modulus_pa={case.grain.youngs_modulus_pa!r}", "dem.spinup_s=0",
+        f"dem.duration_s={duration_s!r}", f"dem.checkpoint_interval_s={duration_s!r}"))
+    for stage in ("geometry", "flow"):
+        shutil.rmtree(probe / stage, ignore_errors=True)
+        shutil.copytree(run / stage, probe / stage)
+    pipeline.run(probe, stages=("dem",))
+    summary = pipeline.read_json(probe / "dem" / "summary.json")
+    if summary is None:
+        raise pipeline.RunError(f"the quartz probe in {probe} did not finish")
+    return summary
+
+
+def quartz_projection(run_dir: str | Path, probe: dict[str, Any] | None = None
+                      ) -> dict[str, Any]:
+    """DEM cost of ``run_dir``'s case at quartz stiffness.
+
+    Args:
+        run_dir: A finished run of the case (its simulated time is projected).
+        probe: :func:`quartz_probe`'s summary: its steps per second are used; without
+            it, the run's own (softened grains) stand in.
 
     Raises:
         RunError: ``run_dir`` has no finished DEM stage.
@@ -93,9 +139,16 @@ def quartz_projection(run_dir: str | Path) -> dict[str, Any]:
     dt_q = contact.contact_parameters(quartz).dt
     simulated = float(summary["simulated_s"])
     steps = simulated / dt_q
-    rate = float(summary["steps_per_s"])
-    return {"simulated_s": simulated, "dt_default_s": float(summary["dt_s"]),
-            "dt_quartz_s": dt_q, "quartz_steps": steps,
-            "steps_over_default": steps / float(summary["steps"]),
-            "default_steps_per_s": rate, "quartz_wall_np1_s": steps / rate,
-            "quartz_wall_np32_ideal_s": steps / rate / 32.0, "target_s": 3600.0}
+    default_rate = float(summary["steps_per_s"])
+    rate = default_rate if probe is None else float(probe["steps_per_s"])
+    out = {"simulated_s": simulated, "dt_default_s": float(summary["dt_s"]),
+           "dt_quartz_s": dt_q, "quartz_steps": steps,
+           "steps_over_default": steps / float(summary["steps"]),
+           "default_steps_per_s": default_rate, "quartz_steps_per_s": rate,
+           "rate_from": "default run" if probe is None else "quartz probe",
+           "quartz_wall_np1_s": steps / rate,
+           "quartz_wall_np32_ideal_s": steps / rate / 32.0, "target_s": 3600.0}
+    if probe is not None:
+        out.update(probe_steps=probe["steps"], probe_wall_s=probe["wall_s"],
+                   probe_simulated_s=probe["simulated_s"])
+    return out

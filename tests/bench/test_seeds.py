@@ -72,3 +72,36 @@ def test_crossover_interpolates_in_log_grains() -> None:
     assert crossover([(30.0, 0.6), (100.0, 0.8), (1e4, 1.2)]) == pytest.approx(1000.0)
     assert crossover([(100.0, 0.7), (1e3, 0.9)]) is None
     assert crossover([(100.0, 1.0), (1e3, 1.3)]) == pytest.approx(100.0)
+
+
+def test_quartz_projection_takes_the_probes_rate(tmp_path: Path) -> None:
+    run = _run(tmp_path, {"simulated_s": 12.0, "dt_s": 3.8e-6, "steps": 3.16e6,
+                          "steps_per_s": 4000.0})
+    q = quartz_projection(run, {"steps_per_s": 8000.0, "steps": 1.0e6, "wall_s": 125.0,
+                                "simulated_s": 0.1})
+    assert q["rate_from"] == "quartz probe" and q["default_steps_per_s"] == 4000.0
+    assert q["quartz_wall_np1_s"] == pytest.approx(q["quartz_steps"] / 8000.0)
+    assert quartz_projection(run)["quartz_wall_np1_s"] == pytest.approx(
+        2.0 * q["quartz_wall_np1_s"])
+
+
+@pytest.mark.liggghts
+@pytest.mark.openfoam
+@pytest.mark.gmsh
+@pytest.mark.slow
+def test_quartz_probe_runs_the_case_at_quartz_stiffness(tmp_path: Path) -> None:
+    from coupler.bench.seeds import quartz_probe
+
+    run = tmp_path / "run"
+    pipeline.create_run(ROOT / "cases" / "smoke.toml", run, overrides=("channel.waves=1",))
+    pipeline.run(run, stages=("geometry", "flow"))
+    summary = quartz_probe(run, tmp_path / "probe", duration_s=0.001)
+    case = pipeline.load_run_case(tmp_path / "probe")
+    assert case.dem.grain_youngs_modulus_pa == case.grain.youngs_modulus_pa == 7.0e10
+    # T/30 of the quartz contact (2.9 us, SOLVER-NOTES): about 10,400 steps in 1 ms.
+    assert summary["dt_s"] == pytest.approx(2.9e-6 / 30.0, rel=0.02)
+    assert summary["steps"] == pytest.approx(0.001 / summary["dt_s"], abs=1)
+    assert summary["steps_per_s"] > 0 and summary["spinup_s"] == 0.0
+    # the flow was reused, not recomputed
+    assert (tmp_path / "probe" / "flow" / "field.npz").read_bytes() == (
+        run / "flow" / "field.npz").read_bytes()
