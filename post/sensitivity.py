@@ -100,7 +100,9 @@ def tornado_figure(table: pd.DataFrame, path: Path) -> Path:
 
     fig = _figure(len(METRICS))
     axes = fig.subplots(len(METRICS), 1, squeeze=False)[:, 0]
-    labels = [f"{f}: {s}" for f, s in zip(table["factor"], table["setting"], strict=True)]
+    # A setting of several overrides gets one line each, so the panels keep their width.
+    labels = [f"{f}: {s}" if len(f) + len(s) < 48 else f"{f}:\n" + s.replace(" ", "\n")
+              for f, s in zip(table["factor"], table["setting"], strict=True)]
     y = np.arange(len(table))[::-1]
     for ax, (m, (label, scale, unit)) in zip(axes, METRICS.items(), strict=True):
         d = scale * table[f"d_{m}"].to_numpy(float)
@@ -120,7 +122,7 @@ def tornado_figure(table: pd.DataFrame, path: Path) -> Path:
         ax.grid(axis="x", alpha=0.3)
         if ok.any():
             ax.legend(fontsize=7, loc="best")
-    axes[0].set_title("Which choices move the answer (dark: beyond the seed noise)", fontsize=10)
+    fig.suptitle("Which choices move the answer (dark: beyond the seed noise)", fontsize=10)
     return _save(fig, path)
 
 
