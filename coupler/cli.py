@@ -62,8 +62,8 @@ def _parser() -> argparse.ArgumentParser:
     what.add_argument("--sensitivity", action="store_true",
                       help="the one-at-a-time modelling choices against RUN's ensemble noise")
     what.add_argument("--speed", action="store_true",
-                      help="the cheaper settings that change the answer (coarser step, softer "
-                           "grains, sparser sampling, shorter window) against the same noise")
+                      help="the cheaper settings that change the answer (coarser step, "
+                           "sparser sampling, shorter window) against the same noise")
     st.add_argument("--reference", metavar="KEY=V", help="default: the most expensive variant")
     st.add_argument("--np", type=int, default=1, dest="nprocs")
     st.add_argument("--jobs", type=int, default=1,

@@ -868,19 +868,22 @@ _SUMMARY_COLUMNS = (
 
 
 # -- sensitivity to modelling choices (issue #14) ---------------------------------------
-SENSITIVITY: tuple[tuple[str, str, str], ...] = (
+SweepRow = tuple[str, tuple[str, ...]]
+"""(factor, overrides) of one variant of a one-at-a-time sweep."""
+
+SENSITIVITY: tuple[SweepRow, ...] = (
     # The most expensive first, so that two workers finish together.
-    ("flow model", "flow.model", "rans3d"),
-    ("grain stiffness", "dem.grain_youngs_modulus_pa", "2e7"),
-    ("lid mode", "dem.mode", "free"),
-    ("turbulence", "dem.turbulence", "random-walk"),
-    ("flow model", "flow.model", "depth-averaged"),
-    ("side-wall friction", "flow.sidewall_friction", "none"),
-    ("secondary-flow closure", "flow.secondary_flow", "paper"),
-    ("min normal speed", "erosion.min_normal_speed_m_s", "0.04"),
-    ("Brinell hardness", "wall.brinell_hardness", "50"),
+    ("flow model", ("flow.model=rans3d",)),
+    ("grain stiffness", ("dem.grain_youngs_modulus_pa=2e7",)),
+    ("lid mode", ("dem.mode=free",)),
+    ("turbulence", ("dem.turbulence=random-walk",)),
+    ("flow model", ("flow.model=depth-averaged",)),
+    ("side-wall friction", ("flow.sidewall_friction=none",)),
+    ("secondary-flow closure", ("flow.secondary_flow=paper",)),
+    ("min normal speed", ("erosion.min_normal_speed_m_s=0.04",)),
+    ("Brinell hardness", ("wall.brinell_hardness=50",)),
 )
-"""(factor, key, value) of the one-at-a-time changes around the default case
+"""(factor, overrides) of the one-at-a-time changes around the default case
 (``cases/mishra2016.toml``).  Each is one run on the base seed.  The alternatives are
 the case's other choices (rigid lid, 3-D RANS; R = h as in the paper; the paper's
 eq-10 closure; free grains), the turbulence the default leaves out, a twice as
@@ -888,24 +891,23 @@ strict impact filter, a twice as hard mortar and a grain 4x stiffer (contact tim
 0.57x, so 1.7x the DEM steps)."""
 
 
-SPEED_LEVERS: tuple[tuple[str, str, str], ...] = (
+SPEED_LEVERS: tuple[SweepRow, ...] = (
     # The slowest first, so that two workers finish together.
-    ("sampling interval", "dem.impact_sample_steps", "15"),
-    ("time step", "dem.dt_over_contact_time", "0.05"),
+    ("sampling interval", ("dem.impact_sample_steps=15",)),
+    ("time step", ("dem.dt_over_contact_time=0.05",)),
     # Both: at T/20 a sample every T/2 is every 10 steps.
-    ("time step and sampling", "dem.dt_over_contact_time", "0.05 dem.impact_sample_steps=10"),
-    ("recorded window", "dem.duration_s", "6"),
+    ("time step and sampling", ("dem.dt_over_contact_time=0.05", "dem.impact_sample_steps=10")),
+    ("recorded window", ("dem.duration_s=6",)),
 )
-"""(factor, key, value) of the cheaper settings that change the answer (issue #16), each
+"""(factor, overrides) of the cheaper settings that change the answer (issue #16), each
 one run on the base seed, ranked against the seed noise as :data:`SENSITIVITY` is:
 impact samples every T/2 instead of every T/3 (the longest interval the detector
 allows: a third fewer samples; the drag refresh moves from 100 to 105 steps, the
 nearest multiple), a step of T/20 instead of T/30 (two thirds of the steps), both
-together, and half the recorded window (6 s).  A value may carry further
-``key=value`` overrides after a space.  A softer grain is not among them: 5e6 Pa, the
-default, is the lowest ``dem.grain_youngs_modulus_pa`` a case accepts."""
+together, and half the recorded window (6 s).  A softer grain is not among them:
+5e6 Pa, the default, is the lowest ``dem.grain_youngs_modulus_pa`` a case accepts."""
 
-ONE_AT_A_TIME: dict[str, tuple[tuple[str, str, str], ...]] = {
+ONE_AT_A_TIME: dict[str, tuple[SweepRow, ...]] = {
     "sensitivity": SENSITIVITY,
     "speed": SPEED_LEVERS,
 }
@@ -918,14 +920,12 @@ def sensitivity_points(sweep: str = "sensitivity"
                        ) -> dict[str, tuple[str, str, tuple[str, ...]]]:
     """{variant directory: (factor, setting, overrides)} of a sweep of :data:`ONE_AT_A_TIME`."""
     out = {}
-    for factor, key, value in _sweep(sweep):
-        first, *more = value.split(" ")
-        var = Variant((f"{key}={first}", *more))
-        out[var.dirname] = (factor, " ".join(var.overrides), var.overrides)
+    for factor, overrides in _sweep(sweep):
+        out[Variant(overrides).dirname] = (factor, " ".join(overrides), overrides)
     return out
 
 
-def _sweep(name: str) -> tuple[tuple[str, str, str], ...]:
+def _sweep(name: str) -> tuple[SweepRow, ...]:
     if name not in ONE_AT_A_TIME:
         raise pipeline.RunError(f"sweep {name!r}: not one of {', '.join(ONE_AT_A_TIME)}")
     return ONE_AT_A_TIME[name]

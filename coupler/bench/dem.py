@@ -163,6 +163,7 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
         refiner = (None if p["fine_bed"] is None
                    else BedRefiner(read_stl(p["fine_bed"]), p["cells_across"]))
         sampled = rows = 0
+        reads_contacts = mode.endswith("_recording") or mode == "floor"
         cpu0 = time.process_time()
         t0 = time.perf_counter()
         if mode in ("bare", "drag_static"):
@@ -194,7 +195,7 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
         if mode in ("bare", "drag_static"):
             steps = n
         else:
-            chunk = k if mode.endswith("_recording") or mode == "floor" else ck
+            chunk = k if reads_contacts else ck
             steps = (n // chunk) * chunk
         natoms1 = lmp.natoms()
         order = np.argsort(lmp.atom_ids())
@@ -206,8 +207,7 @@ def _worker(p: dict[str, Any], report: Callable[[dict[str, Any]], None]) -> dict
             lmp.command(f"run {int(p['breakdown'])} pre no post yes")
     return {"mode": mode, "grains": 0.5 * (natoms0 + natoms1), "grains_start": natoms0,
             "steps": steps, "wall_s": wall, "cpu_s": cpu, "impacts": sampled,
-            "contact_rows": (rows / max(1, n // k)
-                             if mode.endswith("_recording") or mode == "floor" else None),
+            "contact_rows": rows / max(1, n // k) if reads_contacts else None,
             "state": hashlib.sha256(state.tobytes()).hexdigest()[:16],
             "x_final": state.tolist() if p.get("return_state") else None,
             "drag_refresh_s": drag.time_s if drag is not None else 0.0}

@@ -102,11 +102,13 @@ def bench_pipeline(workdir: Path | None = None, case: Path = CASES / "mishra2016
                    ) -> list[dict[str, Any]]:
     """``make run`` of ``case`` end to end in a fresh directory: ``workdir/pipeline-run``
     (kept, to compare its records with another build's) or a temporary one."""
-    with tempfile.TemporaryDirectory(prefix="bench-run-") as tmp:
-        run = Path(tmp) / "run" if workdir is None else Path(workdir) / "pipeline-run"
-        if run.exists():
-            shutil.rmtree(run)
-        return _pipeline_rows(case, run)
+    if workdir is None:
+        with tempfile.TemporaryDirectory(prefix="bench-run-") as tmp:
+            return _pipeline_rows(case, Path(tmp) / "run")
+    run = Path(workdir) / "pipeline-run"
+    if run.exists():
+        shutil.rmtree(run)
+    return _pipeline_rows(case, run)
 
 
 def _pipeline_rows(case: Path, run: Path) -> list[dict[str, Any]]:

@@ -29,7 +29,7 @@ from typing import Any
 from coupler import ensemble, pipeline
 from coupler.bench.dem import bench_dir
 from coupler.case import contact
-from coupler.case.config import load_case
+from coupler.case.config import Case, load_case
 from coupler.resources import cases_dir
 
 __all__ = ["QUARTZ_PROBE_S", "SEED_OVERRIDES", "bench_seeds", "quartz_probe",
@@ -84,6 +84,11 @@ QUARTZ_PROBE_S = 0.1
 """Simulated seconds of :func:`quartz_probe` (1.04 M steps of 96 ns on the default case)."""
 
 
+def _quartz_override(case: Case) -> str:
+    """The override that gives the DEM the grain's own (quartz) modulus."""
+    return f"dem.grain_youngs_modulus_pa={case.grain.youngs_modulus_pa!r}"
+
+
 def quartz_probe(run_dir: str | Path, out_dir: str | Path,
                  duration_s: float = QUARTZ_PROBE_S) -> dict[str, Any]:
     """The DEM of ``run_dir``'s case at quartz stiffness for ``duration_s``, measured.
@@ -98,18 +103,18 @@ def quartz_probe(run_dir: str | Path, out_dir: str | Path,
     Raises:
         RunError: ``run_dir`` has no finished flow stage, or the probe failed.
     """
+    from coupler.study import _prepare_variant, _reuse_stages
+
     run, probe = Path(run_dir), Path(out_dir)
-    if pipeline.read_json(run / "flow" / "stage.json") is None:
+    if pipeline.read_json(run / "flow" / pipeline.STAGE_FILE) is None:
         raise pipeline.RunError(f"{run} has no finished flow stage")
-    case = pipeline.load_run_case(run)
     if probe.exists():
         shutil.rmtree(probe)
-    pipeline.create_run(run / "case.toml", probe, overrides=(
-        f"dem.grain_youngs_modulus_pa={case.grain.youngs_modulus_pa!r}", "dem.spinup_s=0",
+    # As an ensemble seed is made: the case file only, then RUN's stages of the same key.
+    _prepare_variant(run / "case.toml", probe, (
+        _quartz_override(pipeline.load_run_case(run)), "dem.spinup_s=0",
         f"dem.duration_s={duration_s!r}", f"dem.checkpoint_interval_s={duration_s!r}"))
-    for stage in ("geometry", "flow"):
-        shutil.rmtree(probe / stage, ignore_errors=True)
-        shutil.copytree(run / stage, probe / stage)
+    _reuse_stages(probe, [run])
     pipeline.run(probe, stages=("dem",))
     summary = pipeline.read_json(probe / "dem" / "summary.json")
     if summary is None:
@@ -133,9 +138,7 @@ def quartz_projection(run_dir: str | Path, probe: dict[str, Any] | None = None
     summary = pipeline.read_json(run / "dem" / "summary.json")
     if summary is None:
         raise pipeline.RunError(f"{run} has no finished DEM stage")
-    case = pipeline.load_run_case(run)
-    quartz = load_case(run / "case.toml",
-                       (f"dem.grain_youngs_modulus_pa={case.grain.youngs_modulus_pa!r}",))
+    quartz = load_case(run / "case.toml", (_quartz_override(pipeline.load_run_case(run)),))
     dt_q = contact.contact_parameters(quartz).dt
     simulated = float(summary["simulated_s"])
     steps = simulated / dt_q
