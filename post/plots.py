@@ -29,6 +29,7 @@ __all__ = [
     "plot_angle_histogram",
     "plot_angles",
     "plot_compare",
+    "plot_hop_heights",
     "plot_speed",
     "plot_spread",
     "plot_width",
@@ -248,6 +249,41 @@ def plot_spread(table: pd.DataFrame, path: Path, apexes: NDArray[np.float64]) ->
     ax.set_ylabel("sigma_t (-)")
     ax.set_title("Cross-stream spread of the grains (eq 31)")
     ax.legend(fontsize=8, loc="best")
+    ax.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_hop_heights(hops: pd.DataFrame, path: Path, d: float,
+                     expected_height_m: float | None = None) -> Path:
+    """Histogram of the saltation hop heights in grain diameters.
+
+    Args:
+        hops: Hop table with ``height_m`` (:func:`post.hops.hop_table`).
+        path: The PNG to write.
+        d: Grain diameter (m).
+        expected_height_m: Sklar and Dietrich's H_s (m), drawn as a dashed line.
+    """
+    heights = hops["height_m"].to_numpy(float) / d
+    heights = heights[np.isfinite(heights)]
+    fig = _figure()
+    ax = fig.subplots()
+    # About sqrt(N) classes: a few thousand hops still give a readable shape.
+    classes = int(np.clip(round(np.sqrt(len(heights))), 5, 40))
+    ax.hist(heights, bins=classes, color="0.8", edgecolor="0.2", linewidth=0.6,
+            label="simulated hops")
+    if len(heights):
+        mean = float(heights.mean())
+        ax.axvline(mean, color="0.35", linestyle=":", linewidth=1.4,
+                   label=f"mean of the hops: {mean:.3g} d")
+    if expected_height_m is not None:
+        h = float(expected_height_m) / d
+        ax.axvline(h, color="0.0", linestyle="--", linewidth=1.4,
+                   label=f"Sklar and Dietrich (2004) H_s: {h:.3g} d")
+    ax.set_xlabel("hop height above the bed H / d (grain diameters)")
+    ax.set_ylabel("hops (count)")
+    ax.set_title(f"Saltation hop heights of the tracked grains ({len(heights)} hops)")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8, loc="best")
     ax.grid(alpha=0.3)
     return _save(fig, path)
 

@@ -23,6 +23,11 @@ grain reached in it is "no data", NaN):
 * ``angles.csv``, ``angle_histogram.csv`` and their ``.png``; ``speed.csv``,
   ``speed.png``; ``spread.csv``, ``spread.png`` (:mod:`post.diagnostics`; speed
   and spread are skipped with a warning when the run has no ``stats.csv``);
+* ``hops.csv``, ``hop_heights.png``: the saltation hops of the tracked grains
+  (:mod:`post.hops`) against Sklar and Dietrich's height at the case's uniform flow
+  (the summary's ``diagnostics.hops``), skipped with a warning when the run has no
+  track record; ``diagnostics.grain_speed_spread``: the spread of the snapshot
+  grain speeds;
 * ``laws.csv``, ``width_laws.png``, ``bed_erosion.csv``, ``bed_erosion.png``,
   ``bed_map.png``: every erosion law side by side and the bed erosion
   (:mod:`post.compare_laws`; the summary's keys ``laws`` and ``bed``);
@@ -67,10 +72,11 @@ from coupler.case.config import (
     case_to_dict,
 )
 from coupler.case.geometry import Centerline
+from coupler.case.hydraulics import uniform_flow
 from coupler.contracts.rundir import SUMMARY_FILE, Run, summary_path, write_text
 from coupler.errors import PostError
 from coupler.progress import Progress, ProgressCallback
-from post import claims, compare_laws, diagnostics, plots, records, vtk, width
+from post import claims, compare_laws, diagnostics, hops, plots, records, vtk, width
 from post.analysis import RunAnalysis
 from post.laws import LAW_LABELS, LAWS
 from post.shares import local_outer_bank_shares, outer_bank_shares
@@ -177,6 +183,55 @@ def write_json(path: Path, data: Mapping[str, Any]) -> None:
     write_text(path, json.dumps(_clean(dict(data)), indent=2, allow_nan=False) + "\n")
 
 
+def _speed_spread(an: RunAnalysis) -> dict[str, Any] | str:
+    """:func:`post.hops.speed_spread` of the recording window, or why it was skipped."""
+    try:
+        # Downstream of the straight entry reach only: the feed box is at its
+        # upstream end, where grains are still falling and accelerating.
+        return hops.speed_spread(an.stats, an.case.channel.entry_length_m,
+                                 spinup_s=an.spinup_s)
+    except PostError as exc:
+        log.warning("grain speed spread skipped: %s", exc)
+        return f"skipped: {exc}"
+
+
+def _hop_outputs(an: RunAnalysis, out: Path, save_csv: Callable[[pd.DataFrame, str], None],
+                 files: list[str]) -> dict[str, Any] | str:
+    """``hops.csv``, ``hop_heights.png`` and their summary, or why they were skipped."""
+    case = an.case
+    d = case.grain.diameter_m
+    if case.dem.track_stride == 0:
+        # Not asked for: no warning (dem.track_stride = 0 is the default).
+        return "skipped: dem.track_stride = 0 (no grain tracked)"
+    try:
+        tracks = hops.read_tracks(an.dem_dir)
+    except PostError as exc:
+        log.warning("saltation hops skipped: %s", exc)
+        return f"skipped: {exc}"
+    if not len(tracks):
+        log.warning("saltation hops skipped: the track record in %s has no rows", an.dem_dir)
+        return f"skipped: the track record in {an.dem_dir} has no rows"
+    # Separations below a tenth of a grain are the contact chatter of a grain sliding
+    # or rolling on the bed (a make-and-break of the contact), not hops.
+    table = hops.hop_table(tracks, min_height_m=0.1 * d)
+    t0, t1 = an.window
+    in_window = (table["t_start"].to_numpy(float) >= t0) & (table["t_end"].to_numpy(float) <= t1)
+    table = table[in_window].reset_index(drop=True)
+    flow = uniform_flow(case)
+    try:
+        expected: dict[str, Any] | str = hops.sklar_dietrich_dimensional(
+            flow.shields, case.flow.critical_shields, d,
+            case.grain.density_kg_m3 / case.water.density_kg_m3 - 1.0, case.flow.gravity_m_s2)
+    except ValueError as exc:
+        expected = f"not applicable: {exc}"
+    save_csv(table, "hops.csv")
+    plots.plot_hop_heights(table, out / "hop_heights.png", d,
+                           expected["hop_height_m"] if isinstance(expected, dict) else None)
+    files.append("hop_heights.png")
+    return hops.hop_summary(table, d) | {"sklar_dietrich": expected, "min_height_m": 0.1 * d,
+                                          "recording_window_s": [t0, t1]}
+
+
 def run_post(
     case: Case, run_dir: str | Path, out_dir: str | Path,
     progress: ProgressCallback | None = None, *, force_partial: bool = False,
@@ -281,6 +336,8 @@ def _run_post(an: RunAnalysis, out: Path, step: Callable[[int, str], None],
         files += ["speed.png", "spread.png"]
         diag["mean_grain_speed_m_s"] = float(np.nanmean(speed["mean_speed_m_s"]))
         diag["mean_sigma_t"] = float(np.nanmean(spread["sigma_t"]))
+    diag["grain_speed_spread"] = _speed_spread(an)
+    diag["hops"] = _hop_outputs(an, out, save_csv, files)
 
     ch = case.channel
     reach = (ch.entry_length_m, ch.entry_length_m + ch.waves * ch.wavelength_m)

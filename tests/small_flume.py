@@ -9,14 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
-from coupler.bench.synthetic import synthetic_field
+from coupler.bench.synthetic import write_synthetic_upstream
 from coupler.case.config import Case, load_case
-from coupler.case.geometry import Centerline
-from coupler.case.hydraulics import uniform_flow
-from coupler.contracts.field import write_field
-from coupler.stages.geometry import write_stls
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -26,7 +20,7 @@ SMALL = (
     "dem.lid_height_m=0.005", "dem.grain_youngs_modulus_pa=5e6", "dem.feed_rate_m2_s=2e-5",
     "dem.checkpoint_interval_s=0.1", "dem.stats_interval_s=0.02",
     # Recording from t = 0 in an empty flume, no turbulence, whatever the default case's.
-    "dem.spinup_s=0", "dem.prefill=false", "dem.turbulence=none",
+    "dem.spinup_s=0", "dem.prefill=false", "dem.turbulence=none", "dem.restitution=dry",
     "flow.model='depth-averaged'", "flow.sidewall_friction='none'",
 )
 
@@ -38,17 +32,4 @@ def small_case(*extra: str) -> Case:
 
 def write_upstream(case: Case, run: Path) -> Path:
     """Geometry STLs and a synthetic uniform flow along the centreline, into ``run``."""
-    cl = Centerline(case.channel)
-    write_stls(case, cl, run / "geometry")
-    u = uniform_flow(case).velocity_m_s
-
-    def vel(s: np.ndarray, n: np.ndarray, z: np.ndarray) -> np.ndarray:
-        th = cl.theta(s)
-        return np.column_stack([u * np.cos(th), u * np.sin(th), 0.0 * s])
-
-    def pressure(s: np.ndarray, n: np.ndarray, z: np.ndarray) -> np.ndarray:
-        # Superelevation dH/dn = -U^2 kappa / g, which balances eq 10's curvature term.
-        return -u * u * cl.curvature(s) * n
-
-    write_field(run / "flow", synthetic_field(case, vel, pressure))
-    return run
+    return write_synthetic_upstream(case, run)

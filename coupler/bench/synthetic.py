@@ -22,6 +22,7 @@ import pandas as pd
 from coupler.case.config import Case, case_to_toml
 from coupler.case.geometry import Centerline
 from coupler.case.hydraulics import uniform_flow
+from coupler.contracts.field import write_field
 from coupler.contracts.rundir import Run, write_text
 from coupler.stages.flow.sampler import structured_centres
 from coupler.stages.geometry import write_stls
@@ -232,8 +233,9 @@ def synthetic_field(
     perm = np.random.default_rng(seed).permutation(len(S))
     out: dict[str, Any] = {
         "C": C[perm], "U": U[perm], "p": p[perm], "model": np.array(model),
-        "depth_m": np.array(h), "cf": np.array(hyd.cf), "ustar_m_s": np.array(math.sqrt(
-            hyd.cf) * hyd.velocity_m_s), "kappa": np.array(case.flow.kappa),
+        # The bed's coefficient and u*, as the flow stages write them (the profiles' own).
+        "depth_m": np.array(h), "cf": np.array(hyd.cf_bed),
+        "ustar_m_s": np.array(hyd.shear_velocity_m_s), "kappa": np.array(case.flow.kappa),
         "nx_along": np.array(nx), "ny_across": np.array(ny), "nz_layers": np.array(nz),
     }
     if model == "shallow-water":
@@ -267,3 +269,26 @@ def write_post_result(
     write_text(rd.summary_path("post"), json.dumps({"primary_method": method, **summary}))
     write_text(rd.stage_record_path("post"), json.dumps({"state": "done"}))
     return rd.path
+
+
+def write_synthetic_upstream(case: Case, run: str | Path) -> Path:
+    """Geometry STLs and a synthetic uniform flow along the centreline, into ``run``.
+
+    The DEM of ``case`` can then start at once, without gmsh or OpenFOAM: the flow is
+    the uniform-flow speed along the local centreline tangent, with the
+    superelevation ``dH/dn = -U^2 kappa_c / g`` that balances eq 10's curvature term.
+    """
+    run = Path(run)
+    cl = Centerline(case.channel)
+    write_stls(case, cl, run / "geometry")
+    u = uniform_flow(case).velocity_m_s
+
+    def vel(s: FloatArray, n: FloatArray, z: FloatArray) -> FloatArray:
+        th = cl.theta(s)
+        return np.column_stack([u * np.cos(th), u * np.sin(th), 0.0 * s])
+
+    def pressure(s: FloatArray, n: FloatArray, z: FloatArray) -> FloatArray:
+        return -u * u * cl.curvature(s) * n
+
+    write_field(run / "flow", synthetic_field(case, vel, pressure))
+    return run

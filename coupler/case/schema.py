@@ -256,6 +256,24 @@ class Dem:
             "al. 2006; stages.dem.wet)")
     dry_restitution: float = _num(0.9, 0.05, 1.0, lo_open=True,
                                   doc="restitution = stokes: e of a collision in air")
+    lift: str = _choice(
+        "none", ("none", "wiberg-smith"),
+        doc="wiberg-smith: shear lift F_L = 0.5 rho C_L (pi d^2/4) (u_top^2 - u_bottom^2) from "
+            "the near-bed profile at the grain's top and bottom (Wiberg and Smith 1985; "
+            "stages.dem.drag)")
+    lift_coefficient: float = _num(0.2, 0.0, 2.0,
+                                   doc="lift = wiberg-smith: C_L (0.2, Wiberg and Smith 1985)")
+    bed_roughness: str = _choice(
+        "flat", ("flat", "stochastic"),
+        doc="stochastic: each bed contact rebounds from a local normal tilted at random by "
+            "bumps of diameter bed_roughness_m (stages.dem.roughbed)")
+    bed_roughness_m: float = _num(0.0005, 1.0e-6, 0.01, lo_open=True,
+                                  doc="bed_roughness = stochastic: bump diameter k (m)")
+    track_stride: int = _num(0, 0, 1000000,
+                             doc="tracks.csv for the grains with id % stride == 0 (0: none): "
+                                 "bed take-offs and landings, positions while off the bed")
+    track_interval_s: float = _pos(0.001, hi=1.0,
+                                   doc="track_stride > 0: row interval while off the bed (s)")
     initial_state_file: str | None = field(default=None, metadata={
         "doc": "grains at t = 0 from a state file (.npz of x, v, omega: "
                "coupler.case.grainstate), relative to the case file; with prefill = false"})

@@ -79,7 +79,9 @@ _PARTICLE_FLOW_KEYS = ("drag_coefficient", "shape_factor_a2", "critical_shields"
 # that reproduces the older code's results, so that those runs stay done.
 _NEW_KEY_DEFAULTS: dict[str, dict[str, Any]] = {"flow": {"near_bed_profile": "eq9"},
                                                  "mesh": {"wall_max_spacing_m": 0.02},
-                                                 "dem": {"restitution": "dry"}}
+                                                 "dem": {"restitution": "dry", "lift": "none",
+                                                         "bed_roughness": "flat",
+                                                         "track_stride": 0}}
 _EROSION_WALL_KEYS = ("brinell_hardness", "density_kg_m3", "tensile_strength_pa")
 # Channel keys that only a file planform reads: left out of the sine cache keys so that
 # runs made before they existed stay done.
@@ -108,6 +110,13 @@ def stage_inputs(case: Case, stage: str) -> dict[str, dict[str, Any]]:
     if "dem" in out and out["dem"].get("restitution", "dry") == "dry":
         # Dry contacts never read it: runs made before the key existed stay done.
         out["dem"].pop("dry_restitution", None)
+    if "dem" in out:
+        # Keys that only their switch reads: runs made before they existed stay done.
+        for switch, off, dependent in (("lift", "none", "lift_coefficient"),
+                                       ("bed_roughness", "flat", "bed_roughness_m"),
+                                       ("track_stride", 0, "track_interval_s")):
+            if out["dem"].get(switch, off) == off:
+                out["dem"].pop(dependent, None)
     if "dem" in out and "initial_state_file" in out["dem"]:
         # As the centerline file: its content counts, not where it lies.
         out["dem"]["initial_state_sha256"] = file_digest(out["dem"].pop("initial_state_file"))

@@ -26,6 +26,7 @@ SHARED_CHECK_MODULES = (
     "coupler.verification.dem_checks",
     "coupler.verification.turbulence_checks",
     "coupler.verification.wet_checks",
+    "coupler.verification.saltation_checks",
 )
 
 

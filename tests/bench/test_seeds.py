@@ -18,7 +18,10 @@ ROOT = Path(__file__).resolve().parents[2]
 def _run(tmp_path: Path, summary: dict[str, float] | None) -> Path:
     run = tmp_path / "run"
     (run / "dem").mkdir(parents=True)
-    (run / "case.toml").write_text(case_to_toml(load_case(ROOT / "cases" / "mishra2016.toml")))
+    # Dry contacts at e = 0.5: the restitution of SOLVER-NOTES' contact-time table (the
+    # default's wet rebounds run their contacts at e_dry = 0.9, a 3 % shorter contact).
+    case = load_case(ROOT / "cases" / "mishra2016.toml", ["dem.restitution=dry"])
+    (run / "case.toml").write_text(case_to_toml(case))
     if summary is not None:
         (run / "dem" / "summary.json").write_text(json.dumps(summary))
     return run

@@ -52,7 +52,8 @@ def _integrate_impact(m: float, k: float, gamma: float, v0: float) -> tuple[floa
 @pytest.mark.parametrize("e", [0.1, 0.5, 0.9])
 def test_closed_forms_match_the_oscillator(case: Case, e: float) -> None:
     wall = dataclasses.replace(case.wall, restitution=e)
-    cs = contact.contact_parameters(case.replace(wall=wall))
+    # Dry contacts: the wet rebounds' contacts run at dem.dry_restitution instead.
+    cs = contact.contact_parameters(_with_dem(case.replace(wall=wall), restitution="dry"))
     p = cs.grain_wall
     for v in (0.2, 0.5, 1.3):
         e_num, t_num, x_num = _integrate_impact(p.m_eff, p.k_n, p.gamma_n, v)

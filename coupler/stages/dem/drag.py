@@ -7,6 +7,21 @@ d^2 |u - v|``; LIGGGHTS applies ``F = Ksl (uf - v)`` with the live velocity ever
 step.  With ``dem.turbulence = "random-walk"`` the fluctuation of
 :mod:`coupler.stages.dem.turbulence` is added to ``uf`` at every refresh; with
 ``"well-mixed"`` that of :mod:`coupler.stages.dem.wellmixed` (same per-atom state).
+
+Lift (``dem.lift = "wiberg-smith"``).  The shear lift of saltation models, Wiberg and
+Smith (1985, J. Geophys. Res. 90(C4), 7341), from the difference of the flow's speed
+over the grain's top and bottom::
+
+    F_L = 0.5 rho_w C_L (pi d^2 / 4) (|u_r(top)|^2 - |u_r(bottom)|^2),
+
+with ``u_r`` the horizontal velocity of the mean flow relative to the grain, read
+from the near-bed profile (the sampler's, with its secondary flow) at the centre
+plus and minus a radius, vertically (the bed normal within atan(slope)).  It is
+written into the coupling fix's explicit per-atom force (``dragforce``, which
+``couple/cfd/force/implicit`` adds every step) at every refresh, like ``Ksl``; the
+fluctuation of ``dem.turbulence`` is not in it.  With the rough log law
+(``flow.near_bed_profile = "rough-log"``) the bottom of a grain resting on the bed
+sees no flow (below ``z0``).
 """
 
 from __future__ import annotations
@@ -35,14 +50,17 @@ class DragCoupling:
         factor: ``0.5 rho_w C_D A2 d^2``; ``Ksl = factor |u - v|``.
         interval_s: The refresh interval, which the turbulent fluctuation needs
             (``None``: no fluctuation).
+        lift_factor: ``0.5 rho_w C_L pi d^2 / 4`` (``None``: no lift).
     """
 
     def __init__(self, case: Case, flow_dir: str, factor: float,
-                 interval_s: float | None = None) -> None:
+                 interval_s: float | None = None, lift_factor: float | None = None) -> None:
         from coupler.stages.flow.sampler import load_sampler
 
         self.sampler = load_sampler(case, flow_dir)
         self.factor = factor
+        self.lift_factor = lift_factor
+        self.radius = 0.5 * case.grain.diameter_m
         self.time_s = 0.0
         # dem.turbulence: the fluctuation needs the refresh interval (the worker's plan).
         self.turbulence: (turbulence.TurbulentFluctuation | wellmixed.WellMixedFluctuation
@@ -57,6 +75,18 @@ class DragCoupling:
     def fluid_velocity(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """Fluid velocity at grain centres, clamped onto the water volume."""
         return self.sampler.velocity(x, clamp=True)
+
+    def lift(self, x: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Wiberg-Smith lift (N) on grains at ``x`` moving at ``v``: vertical, (N, 3)."""
+        if self.lift_factor is None:
+            return np.zeros_like(x)
+        up = np.array([0.0, 0.0, self.radius])
+        top = self.sampler.velocity(x + up, clamp=True)[:, :2] - v[:, :2]
+        bottom = self.sampler.velocity(x - up, clamp=True)[:, :2] - v[:, :2]
+        out = np.zeros_like(x)
+        out[:, 2] = self.lift_factor * (np.einsum("ij,ij->i", top, top)
+                                        - np.einsum("ij,ij->i", bottom, bottom))
+        return out
 
     def refresh(self, lmp: liggghts.Liggghts, index: int = 0) -> None:
         """Write ``uf`` and ``Ksl`` of this process's grains (time kept in ``time_s``).
@@ -79,4 +109,6 @@ class DragCoupling:
         ksl = lmp.fix_peratom_view("Ksl", 1)
         uf[:] = u
         ksl[:] = self.factor * np.linalg.norm(u - v, axis=1)
+        if self.lift_factor is not None:
+            lmp.fix_peratom_view("dragforce", 3)[:] = self.lift(x, v)
         self.time_s += time.perf_counter() - t0

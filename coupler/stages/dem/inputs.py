@@ -239,7 +239,8 @@ def prepare_stage(case: Case, run_dir: Path, out_dir: Path, resume: bool,
             prefill_count = write_prefill(case, centerline, out_dir, feed_x1, lid_h, uniform,
                                           massrate / grain_mass)
         # A fresh run: no record file of an earlier run with more MPI ranks survives.
-        for stale in [*out_dir.glob("impacts-*.csv"), *out_dir.glob("stats-*.csv")]:
+        for stale in [*out_dir.glob("impacts-*.csv"), *out_dir.glob("stats-*.csv"),
+                      *out_dir.glob("tracks*.csv")]:
             stale.unlink()
         log_path = out_dir / liggghts.LOG_NAME
         if log_path.exists():
@@ -257,6 +258,12 @@ def prepare_stage(case: Case, run_dir: Path, out_dir: Path, resume: bool,
     (out_dir / "in.model").write_text(
         liggghts.fill_template(TEMPLATES / "flume_model.in", values), encoding="utf-8")
     wet_input = out_dir / WET_INPUT
+    if dem.track_stride and nprocs > 1:
+        # tracks.csv is cut back to its checkpoint size on resume, one file (stages.dem.tracks).
+        raise DEMError(f"dem.track_stride > 0 runs on one rank, not np = {nprocs}")
+    if dem.bed_roughness == "stochastic" and nprocs > 1:
+        # The open bed contacts live in the rank's process (coupler.stages.dem.roughbed).
+        raise DEMError(f'dem.bed_roughness = "stochastic" runs on one rank, not np = {nprocs}')
     if dem.restitution == "stokes":
         if nprocs > 1:
             # The pairs of grains on two ranks are listed on both (coupler.stages.dem.wet).
@@ -315,4 +322,9 @@ def prepare_stage(case: Case, run_dir: Path, out_dir: Path, resume: bool,
         insert_every=insert_every,
         grains_per_insertion=per_insertion,
         progress_every_s=PROGRESS_EVERY_S if progress_every_s is None else progress_every_s,
+        lift_factor=(None if dem.lift == "none" else 0.5 * case.water.density_kg_m3
+                     * dem.lift_coefficient * math.pi * d * d / 4.0),
+        rough_bed=dem.bed_roughness == "stochastic",
+        track_stride=dem.track_stride,
+        track_steps=every(dem.track_interval_s, sample_steps) if dem.track_stride else 0,
     )

@@ -67,6 +67,11 @@ class DemPlan:
         insert_every: Steps between insertions.
         grains_per_insertion: Grains per insertion.
         progress_every_s: Wall-clock seconds between progress reports.
+        lift_factor: ``0.5 rho_w C_L pi d^2 / 4`` of the shear lift (``dem.lift``), or
+            ``None`` without lift.
+        rough_bed: Rebound each bed contact from a tilted normal (``dem.bed_roughness``).
+        track_stride: ``tracks.csv`` for the grains whose id is a multiple of it (0: none).
+        track_steps: Row interval of a tracked grain off the bed (steps, a multiple of K).
     """
 
     case: Case
@@ -99,3 +104,7 @@ class DemPlan:
     insert_every: int
     grains_per_insertion: int
     progress_every_s: float
+    lift_factor: float | None = None
+    rough_bed: bool = False
+    track_stride: int = 0
+    track_steps: int = 0

@@ -28,6 +28,7 @@ from coupler.stages.dem.impacts import (
     read_wall_contacts,
     wall_contact_count,
 )
+from coupler.stages.dem.roughbed import RoughBed
 from coupler.stages.dem.wet import WetRebound, read_pair_contacts
 
 if TYPE_CHECKING:
@@ -36,8 +37,8 @@ if TYPE_CHECKING:
     from coupler.adapters import liggghts
 
 __all__ = ["BED_MESH", "MESH_ORDER", "MPI_INPUT", "RECORDED_BANKS", "Ranks", "RowCounts",
-           "lock_rank_files", "open_stats", "sample_impacts", "start_recording", "wet_sample",
-           "write_snapshot"]
+           "lock_rank_files", "open_stats", "rebound_sample", "sample_impacts", "start_recording",
+           "wet_sample", "write_snapshot"]
 
 MESH_ORDER = ("bed", "leftBank", "rightBank", "lid", "inlet")
 """Meshes of the wall fix, in the order of compute wall/gran/local's mesh index."""
@@ -176,7 +177,8 @@ class RowCounts:
 def sample_impacts(lmp: liggghts.Liggghts, det: ImpactDetector, t: float, *,
                    nrows: int | None = None, comm: Any = None,
                    refiner: BedRefiner | None = None,
-                   wet: WetRebound | None = None) -> ImpactBatch:
+                   wet: WetRebound | None = None, rough: RoughBed | None = None,
+                   index: int = 0) -> ImpactBatch:
     """One impact sample: this process's wall contacts and grain velocities into ``det``.
 
     The production loop and ``coupler.bench.dem`` both call this after every
@@ -192,6 +194,9 @@ def sample_impacts(lmp: liggghts.Liggghts, det: ImpactDetector, t: float, *,
         refiner: Maps bed impacts on the coarse DEM bed to the geometry's triangles.
         wet: Wet rebounds: the rebounds that ended since the last sample are corrected
             (the detector keeps the corrected velocities).
+        rough: The rough bed's rebounds (:mod:`coupler.stages.dem.roughbed`), after the
+            wet ones.
+        index: The sample index (``step // sample_steps``; keys the rough bed's stream).
 
     Returns:
         The new impacts.
@@ -199,8 +204,8 @@ def sample_impacts(lmp: liggghts.Liggghts, det: ImpactDetector, t: float, *,
     rows = read_wall_contacts(lmp, nrows=nrows)
     ids, v = lmp.atom_ids(), lmp.atom_array("v")
     batch = det.update(t, rows, ids, v, comm=comm)
-    if wet is not None:
-        corrected = wet_sample(lmp, wet, rows, ids, v)
+    if wet is not None or rough is not None:
+        corrected = rebound_sample(lmp, wet, rough, index, rows, ids, v)
         if corrected is not None:
             det.prev_v = corrected
     if refiner is not None and len(batch):
@@ -219,11 +224,35 @@ def wet_sample(lmp: liggghts.Liggghts, wet: WetRebound, rows: NDArray[np.float64
     Without ``rows``, ``ids`` and ``v`` (the spin-up, which records no impacts) they are read
     here; one rank only.
     """
+    return rebound_sample(lmp, wet, None, 0, rows, ids, v)
+
+
+def rebound_sample(lmp: liggghts.Liggghts, wet: WetRebound | None, rough: RoughBed | None,
+                   index: int, rows: NDArray[np.float64] | None = None,
+                   ids: NDArray[np.int64] | None = None, v: NDArray[np.float64] | None = None,
+                   ) -> NDArray[np.float64] | None:
+    """One sample of the rebound corrections: wet (:mod:`coupler.stages.dem.wet`), then the
+    rough bed's (:mod:`coupler.stages.dem.roughbed`); the corrected velocities are written
+    back and returned (``None``: nothing changed).
+
+    Without ``rows``, ``ids`` and ``v`` (the spin-up, which records no impacts) they are read
+    here; one rank only.
+    """
     if rows is None:
         rows = read_wall_contacts(lmp)
     if ids is None or v is None:
         ids, v = lmp.atom_ids(), lmp.atom_array("v")
-    corrected = wet.update(rows, read_pair_contacts(lmp), ids, lmp.atom_array("x"), v)
+    x = lmp.atom_array("x")
+    corrected = None
+    if wet is not None:
+        corrected = wet.update(rows, read_pair_contacts(lmp), ids, x, v)
+    if rough is not None:
+        bumped = rough.update(rows, ids, x, v if corrected is None else corrected, index)
+        if bumped is not None:
+            corrected = bumped
+            if wet is not None:
+                # The wet rebounds' next approach speeds start from the bumped velocities.
+                wet.prev_v = bumped
     if corrected is not None:
         lmp.set_atom_array("v", corrected)
     return corrected

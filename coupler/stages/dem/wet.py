@@ -42,8 +42,8 @@ from numpy.typing import NDArray
 if TYPE_CHECKING:
     from coupler.adapters.liggghts import Liggghts
 
-__all__ = ["LEGENDRE_ST", "PAIR_COLUMNS", "WET_INPUT", "WetRebound", "read_pair_contacts",
-           "stokes_number", "wet_restitution"]
+__all__ = ["LEGENDRE_ST", "PAIR_COLUMNS", "WET_INPUT", "WetRebound", "lookup_rows",
+           "read_pair_contacts", "stokes_number", "wet_restitution"]
 
 LEGENDRE_ST = 35.0
 """The Stokes number scale of Legendre et al. (2006): ``e/e_dry = exp(-35/St)``."""
@@ -116,7 +116,7 @@ class _Open:
         return cls(a[:, 0].astype(np.int64), a[:, 1].copy(), a[:, 2:5].copy())
 
 
-def _lookup(sorted_ids: NDArray[np.int64], order: NDArray[np.int64],
+def lookup_rows(sorted_ids: NDArray[np.int64], order: NDArray[np.int64],
             want: NDArray[np.int64]) -> NDArray[np.int64]:
     """Row of each id of ``want`` in the unsorted array that ``order`` sorts (-1: absent)."""
     if len(sorted_ids) == 0:
@@ -135,6 +135,7 @@ class WetRebound:
         diameter: Grain diameter (m).
         rho_s: Grain density (kg/m^3).
         mu: Dynamic viscosity of the water (Pa s).
+        skip_meshes: Meshes whose contacts another model rebounds (the rough bed's).
     """
 
     normals: Mapping[int, NDArray[np.float64]]
@@ -142,6 +143,7 @@ class WetRebound:
     diameter: float
     rho_s: float
     mu: float
+    skip_meshes: tuple[int, ...] = ()
     walls: _Open = field(default_factory=_Open)
     pairs: _Open = field(default_factory=_Open)
     prev_ids: NDArray[np.int64] = field(default_factory=lambda: _EMPTY_KEYS.copy())
@@ -170,7 +172,7 @@ class WetRebound:
             if not sorted_prev:
                 order = np.argsort(self.prev_ids, kind="stable")
                 sorted_prev.append((self.prev_ids[order], order))
-            at = _lookup(*sorted_prev[0], gids)
+            at = lookup_rows(*sorted_prev[0], gids)
             return prev_v[np.maximum(at, 0)] if len(prev_v) else np.zeros((len(gids), 3)), at >= 0
 
         def wall_v_in(keys: NDArray[np.int64], n: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -192,16 +194,19 @@ class WetRebound:
             order = np.argsort(ids, kind="stable")
             c_sorted = ids[order]
             new_v = v.copy()
-            self._close_walls(new_v, _lookup(c_sorted, order, w_end[0] // _MESH_SLOTS),
+            self._close_walls(new_v, lookup_rows(c_sorted, order, w_end[0] // _MESH_SLOTS),
                               w_end[1], w_end[2])
-            self._close_pairs(new_v, x, _lookup(c_sorted, order, p_end[0] // _PAIR_KEY),
-                              _lookup(c_sorted, order, p_end[0] % _PAIR_KEY), p_end[1], p_end[2])
+            self._close_pairs(new_v, x, lookup_rows(c_sorted, order, p_end[0] // _PAIR_KEY),
+                              lookup_rows(c_sorted, order, p_end[0] % _PAIR_KEY),
+                              p_end[1], p_end[2])
         self.prev_ids, self.prev_v = ids, v if new_v is None else new_v
         return new_v
 
     def _wall_contacts(self, rows: NDArray[np.float64]
                        ) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
         """Sorted unique (grain id * 16 + mesh) keys of the wall rows and their normals."""
+        if self.skip_meshes and len(rows):
+            rows = rows[~np.isin(rows[:, 12].astype(np.int64), self.skip_meshes)]
         if len(rows) == 0:
             return _EMPTY_KEYS, np.zeros((0, 3))
         keys = (rows[:, 14] * _MESH_SLOTS + rows[:, 12]).astype(np.int64)

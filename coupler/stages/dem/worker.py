@@ -89,6 +89,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from coupler.adapters import liggghts, process
 from coupler.contracts.records import rank_file
@@ -124,14 +125,16 @@ from coupler.stages.dem.recording import (
     RowCounts,
     lock_rank_files,
     open_stats,
+    rebound_sample,
     sample_impacts,
     start_recording,
-    wet_sample,
     write_snapshot,
 )
 from coupler.stages.dem.report import dem_progress
+from coupler.stages.dem.roughbed import RoughBed
 from coupler.stages.dem.stuck import BankContactTracker
-from coupler.stages.dem.wet import WET_INPUT, WetRebound
+from coupler.stages.dem.tracks import TRACKS_FILE, TrackRecorder
+from coupler.stages.dem.wet import WET_INPUT, WetRebound, stokes_number, wet_restitution
 
 if TYPE_CHECKING:
     from coupler.case.config import Case
@@ -192,6 +195,22 @@ class SpinupState:
             h[:, 0], h[:, 1], h[:, 2], feed_per_s)))
 
 
+def rough_bed(case: Case, wet: WetRebound | None) -> RoughBed:
+    """The rough bed of ``case``: its rebounds take the wet restitution when ``wet`` runs."""
+    if wet is None:
+        e_wall = case.wall.restitution
+
+        def restitution(vn: NDArray[np.float64]) -> NDArray[np.float64]:
+            return np.full(len(vn), e_wall)
+    else:
+        def restitution(vn: NDArray[np.float64]) -> NDArray[np.float64]:
+            st = stokes_number(vn, wet.diameter, wet.rho_s, wet.mu)
+            return np.asarray(wet_restitution(st, wet.e_dry), dtype=float)
+    return RoughBed(bump_m=case.dem.bed_roughness_m, diameter=case.grain.diameter_m,
+                    seed=case.dem.seed, restitution=restitution, friction=case.wall.friction,
+                    bed_mesh=BED_MESH)
+
+
 def _feed_counts(lmp: liggghts.Liggghts) -> tuple[float, float]:
     """(grains inserted, grains through the outlet) as LIGGGHTS counts them in this run."""
     return lmp.fix_vector("ins", 0), lmp.fix_vector("outflow", 1)
@@ -211,7 +230,8 @@ def _worker(plan: DemPlan, report: Callable[[dict[str, Any]], None]) -> dict[str
     normals = bank_normals({i: plan.stl[i] for i in range(len(MESH_ORDER))})
     detector = ImpactDetector(normals=normals, recorded=RECORDED_BANKS, radius=0.5 * diameter,
                               gravity=np.array([0.0, 0.0, -plan.g_eff]), bed_mesh=BED_MESH)
-    drag = DragCoupling(case, plan.flow_dir, plan.drag_factor, interval_s=coupling_steps * dt)
+    drag = DragCoupling(case, plan.flow_dir, plan.drag_factor, interval_s=coupling_steps * dt,
+                        lift_factor=plan.lift_factor)
     refiner = (None if plan.fine_bed is None
                else BedRefiner(read_stl(plan.fine_bed), plan.cells_across))
     # Totals of the earlier runs this one continues (all zero for a new run).
@@ -224,24 +244,40 @@ def _worker(plan: DemPlan, report: Callable[[dict[str, Any]], None]) -> dict[str
     # Reads the detector's contact keys after each sample (stuck_grains); no record changes.
     contacts = BankContactTracker(
         (m for m, name in RECORDED_BANKS.items() if name in ("left", "right")), MESH_SLOTS)
+    mu_water = case.water.density_kg_m3 * case.water.kinematic_viscosity_m2_s
     wet = (WetRebound(normals=normals, e_dry=case.dem.dry_restitution, diameter=diameter,
-                      rho_s=case.grain.density_kg_m3,
-                      mu=case.water.density_kg_m3 * case.water.kinematic_viscosity_m2_s)
+                      rho_s=case.grain.density_kg_m3, mu=mu_water,
+                      skip_meshes=(BED_MESH,) if plan.rough_bed else ())
            if plan.wet else None)
+    rough = rough_bed(case, wet) if plan.rough_bed else None
+    # Rebound corrections sample the spin-up too (their rebounds shape the flume's state).
+    corrects = wet is not None or rough is not None
+    tracks_bytes: int | None = None
     if plan.checkpoint is not None:
         resumed = checkpoints.resume(Path(plan.checkpoint), detector, out, ranks, earlier)
         earlier = resumed.earlier
         impacts_bytes, stats_bytes = resumed.impacts_bytes, resumed.stats_bytes
         spinup = SpinupState.from_checkpoint(resumed.spinup)
         contacts.load_state(resumed.bank_contacts)
-        if wet is not None:
-            with np.load(plan.checkpoint, allow_pickle=False) as saved:
+        with np.load(plan.checkpoint, allow_pickle=False) as saved:
+            if wet is not None:
                 wet.load_state(saved)
+            if rough is not None:
+                rough.load_state(saved)
+            if plan.track_stride and "tracks_bytes" in saved:
+                tracks_bytes = int(float(saved["tracks_bytes"]))
+                track_state = (saved["tracks_ids"], saved["tracks_flags"])
     writer = ImpactWriter(out / rank_file("impacts", ranks.rank), RECORDED_BANKS, diameter,
                           truncate_to=impacts_bytes)
     if ranks.rank == 0:
         writer.counts.update(earlier["impacts"])
     stats_file = open_stats(out / rank_file("stats", ranks.rank), stats_bytes)
+    tracks = None
+    if plan.track_stride:
+        tracks = TrackRecorder(out / TRACKS_FILE, plan.track_stride, plan.track_steps,
+                               drag.sampler, 0.5 * diameter, truncate_to=tracks_bytes)
+        if tracks_bytes is not None:
+            tracks.load_state(*track_state)
     row_counts = RowCounts(out, ranks.rank, sample_steps) if mpi else None
 
     wall_start = time.perf_counter()
@@ -303,7 +339,7 @@ def _worker(plan: DemPlan, report: Callable[[dict[str, Any]], None]) -> dict[str
                 # (and per sample with wet rebounds, which correct the spin-up's too).
                 chunk = min(coupling_steps - step % coupling_steps,
                             stats_steps - step % stats_steps)
-                if wet is not None:
+                if corrects:
                     chunk = min(chunk, sample_steps - step % sample_steps)
             lmp.run(chunk)
             step += chunk
@@ -317,12 +353,18 @@ def _worker(plan: DemPlan, report: Callable[[dict[str, Any]], None]) -> dict[str
                             or step == spinup.record_step + window_steps):
                         row_counts.check(lmp, ranks, nrows, step)
                 writer.add(sample_impacts(lmp, detector, t, nrows=nrows, comm=ranks.comm,
-                                          refiner=refiner, wet=wet))
+                                          refiner=refiner, wet=wet, rough=rough,
+                                          index=step // sample_steps))
                 contacts.update(t, detector.prev_keys)
+                if tracks is not None:
+                    keys = detector.prev_keys
+                    tracks.update(step, t, lmp.atom_ids(), lmp.atom_array("x"),
+                                  lmp.atom_array("v"),
+                                  keys[keys % MESH_SLOTS == BED_MESH] // MESH_SLOTS)
                 sample_time += time.perf_counter() - sample_start
-            elif wet is not None and step % sample_steps == 0:
+            elif corrects and step % sample_steps == 0:
                 sample_start = time.perf_counter()
-                wet_sample(lmp, wet)
+                rebound_sample(lmp, wet, rough, step // sample_steps)
                 sample_time += time.perf_counter() - sample_start
             if step % coupling_steps == 0:
                 drag.refresh(lmp, step // coupling_steps)
@@ -345,7 +387,9 @@ def _worker(plan: DemPlan, report: Callable[[dict[str, Any]], None]) -> dict[str
                     {"inserted": inserted, "removed": removed,
                      "wall_s": earlier["wall_s"] + (time.perf_counter() - wall_start)},
                     ranks, spinup.as_checkpoint(), bank_contacts=contacts.state(),
-                    extra=None if wet is None else wet.state())
+                    extra={**({} if wet is None else wet.state()),
+                           **({} if rough is None else rough.state()),
+                           **({} if tracks is None else tracks.state())})
             now = time.perf_counter()
             # Rank 0's clock decides, so that every rank joins the reductions; under
             # MPI it is asked on drag-refresh steps only (one collective fewer per sample).
@@ -377,6 +421,8 @@ def _worker(plan: DemPlan, report: Callable[[dict[str, Any]], None]) -> dict[str
         steps_this_run = step - first_step
     writer.close()
     stats_file.close()
+    if tracks is not None:
+        tracks.close()
     wall = time.perf_counter() - wall_start
     filtered = ranks.sum(detector.filtered)
     sample_time, drag_time = ranks.max(sample_time), ranks.max(drag.time_s)
@@ -410,6 +456,12 @@ def _worker(plan: DemPlan, report: Callable[[dict[str, Any]], None]) -> dict[str
         "restitution": case.dem.restitution,
         # Rebounds whose normal speed coupler.stages.dem.wet scaled to their Stokes number.
         "wet_rebounds": 0 if wet is None else wet.corrected,
+        "lift": case.dem.lift,
+        "bed_roughness": case.dem.bed_roughness,
+        # Rough-bed rebounds (coupler.stages.dem.roughbed): landings and bumps met sliding.
+        "rough_landings": 0 if rough is None else rough.landings,
+        "rough_bumps": 0 if rough is None else rough.bumps,
+        "track_rows": 0 if tracks is None else tracks.rows,
         "dt_s": dt, "steps": step,
         "steps_this_run": steps_this_run, "wall_s": wall + earlier["wall_s"],
         "wall_this_run_s": wall,

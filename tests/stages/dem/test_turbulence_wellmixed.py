@@ -119,6 +119,6 @@ def test_centre_beyond_the_bed_sees_no_fluctuation_into_it() -> None:
         assert np.all(u[:, 2] >= 0.0)
 
 
-def test_case_accepts_well_mixed_and_keeps_the_default() -> None:
-    assert load_case(CASE).dem.turbulence == "none"
-    assert load_case(CASE, ["dem.turbulence=well-mixed"]).dem.turbulence == "well-mixed"
+def test_the_default_case_runs_well_mixed_and_accepts_none() -> None:
+    assert load_case(CASE).dem.turbulence == "well-mixed"
+    assert load_case(CASE, ["dem.turbulence=none"]).dem.turbulence == "none"

@@ -1,0 +1,288 @@
+"""A rough bed (``dem.bed_roughness = "stochastic"``): bed contacts rebound from tilted bumps.
+
+The DEM's bed is a plane: a grain that lands on it leaves at the mirror angle, and a
+grain that slides on it meets nothing.  The mortar bed of a bedrock flume is sand
+set in cement, bumps of about the size of its sand.  This module treats the bumps
+statistically, as the saltation model of Sekine and Kikkawa (1992, J. Hydraul.
+Eng. 118(4), 536) treats an irregular bed: at each bed contact the bed's local
+normal is drawn at random, and the rebound is that from the tilted plane.
+
+Bumps.  Spheres of diameter ``k`` (``dem.bed_roughness_m``) side by side.  A grain
+of diameter ``d`` touching one at a horizontal offset ``rho`` of the centres has
+its contact normal tilted from the vertical by ``sin(theta) = rho / ((d + k)/2)``;
+a grain that rests in the gap between two bumps ``k`` apart touches at ``rho =
+k/2``, the largest tilt, ``sin(theta_max) = k / (d + k)`` (30 degrees for ``k = d``,
+0 for a smooth bed).  The contact points of grains arriving anywhere are spread
+uniformly over the area: ``sin(theta) = sin(theta_max) sqrt(U1)``, azimuth ``2 pi
+U2`` (:func:`tilted_normals`), turned to face the grain's velocity when it would
+not (the face a grain can hit).
+
+Events, every impact sample (the wet rebounds' interval, a third of a contact time).
+Bumps lie ``k`` apart: a grain meets one only after travelling ``k`` along the bed
+since its last (or since it was first seen); the contacts of a grain chattering on
+the bed in between are the flat contact's.
+
+* a *landing*: a bed contact that began, moving into the bed, a bump diameter from
+  the grain's last bump rebounds from a tilted normal when it ends, with the
+  velocity it arrived with (the previous sample's, before the flat contact braked it);
+* a *bump*: a grain in continuous bed contact (sliding or rolling) that has
+  travelled ``k`` since its last bump meets the next one, with its velocity now.
+
+The rebound (:func:`collide`) is that of a hard sphere from a fixed plane
+(Walton 1993): normal velocity reversed and scaled by ``e``, tangential velocity
+reduced by Coulomb friction, at most to the rolling limit 5/7.  ``e`` is the
+wall's (dry contacts) or the wet rebound's ``e_dry exp(-35/St)`` of the normal
+approach speed on the tilted face (``dem.restitution = "stokes"``; the wet
+correction then leaves bed contacts to this module).  A rebound that would head
+into the bed is not applied: the flat contact's stands.  The spin is left as the
+contact left it.
+
+Random numbers: Philox4x32-10 keyed by ``(dem.seed, a tag)`` with the counter
+``(sample index, grain id)`` (:func:`coupler.stages.dem.turbulence.philox4x32`).
+One rank only: the open contacts live in the process.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coupler.stages.dem.turbulence import philox4x32
+from coupler.stages.dem.wet import lookup_rows
+
+__all__ = ["ROLLING_LIMIT", "RoughBed", "collide", "max_tilt_sine", "tilted_normals",
+           "uniforms"]
+
+FloatArray = NDArray[np.float64]
+
+ROLLING_LIMIT = 2.0 / 7.0
+"""Largest share of the tangential speed a contact takes from a solid sphere (rolling)."""
+_STREAM_TAG = 0x5B1D
+"""Second key word: keeps the bumps' stream apart from the turbulence's."""
+_EMPTY_IDS = np.zeros(0, np.int64)
+
+
+def max_tilt_sine(bump_m: float, diameter: float) -> float:
+    """``sin(theta_max) = k / (d + k)``: a grain seated in the gap of two bumps."""
+    return bump_m / (diameter + bump_m)
+
+
+def uniforms(seed: int, ids: NDArray[np.int64], index: int) -> FloatArray:
+    """Four uniforms in (0, 1) per grain, from ``(seed, id, index)`` only."""
+    ids = np.asarray(ids, dtype=np.int64)
+    ctr = np.zeros((len(ids), 4), dtype=np.uint64)
+    ctr[:, 0] = np.uint64(index & 0xFFFFFFFF)
+    ctr[:, 1] = np.uint64((index >> 32) & 0xFFFFFFFF)
+    ctr[:, 2] = ids.astype(np.uint64) & np.uint64(0xFFFFFFFF)
+    ctr[:, 3] = (ids.astype(np.uint64) >> np.uint64(32)) & np.uint64(0xFFFFFFFF)
+    w = philox4x32(ctr, (seed & 0xFFFFFFFF, _STREAM_TAG))
+    return (w.astype(np.float64) + 0.5) * (1.0 / 4294967296.0)
+
+
+def tilted_normals(u1: FloatArray, u2: FloatArray, sin_max: float,
+                   v: FloatArray | None = None) -> FloatArray:
+    """Unit bump normals: ``sin(theta) = sin_max sqrt(u1)``, azimuth ``2 pi u2``.
+
+    Args:
+        u1, u2: Uniforms in (0, 1) (N,).
+        sin_max: :func:`max_tilt_sine`.
+        v: Velocities (N, 3); where given, a normal whose face the velocity does not
+            approach (``v . n >= 0``) has its horizontal part turned round.
+    """
+    sin_t = sin_max * np.sqrt(np.asarray(u1, dtype=float))
+    cos_t = np.sqrt(1.0 - sin_t * sin_t)
+    phi = 2.0 * math.pi * np.asarray(u2, dtype=float)
+    n = np.column_stack([sin_t * np.cos(phi), sin_t * np.sin(phi), cos_t])
+    if v is not None:
+        away = np.einsum("ij,ij->i", n, v) >= 0.0
+        n[away, :2] *= -1.0
+    return n
+
+
+def collide(v: FloatArray, n: FloatArray, e: FloatArray | float, mu: float) -> FloatArray:
+    """Hard-sphere rebound from a fixed plane of unit normal ``n`` (rows approaching it).
+
+    Normal velocity ``-e v_n``; tangential velocity reduced by ``mu (1 + e) |v_n|``,
+    at most by :data:`ROLLING_LIMIT` of itself (Walton 1993).
+    """
+    vn = np.einsum("ij,ij->i", v, n)
+    vt = v - vn[:, None] * n
+    st = np.linalg.norm(vt, axis=1)
+    e = np.broadcast_to(np.asarray(e, dtype=float), vn.shape)
+    loss = np.minimum(mu * (1.0 + e) * np.abs(vn), ROLLING_LIMIT * st)
+    scale = np.where(st > 0, 1.0 - loss / np.maximum(st, 1e-300), 1.0)
+    return vt * scale[:, None] - (e * vn)[:, None] * n
+
+
+@dataclass
+class RoughBed:
+    """Bed contacts between samples, and their rebounds from tilted bumps (module docstring).
+
+    Args:
+        bump_m: Bump diameter ``k`` (``dem.bed_roughness_m``).
+        diameter: Grain diameter (m).
+        seed: ``dem.seed``.
+        restitution: ``e`` of a rebound from its normal approach speed (m/s).
+        friction: Grain-wall Coulomb friction coefficient.
+        bed_mesh: The bed's mesh index in the wall-contact rows.
+    """
+
+    bump_m: float
+    diameter: float
+    seed: int
+    restitution: Callable[[FloatArray], FloatArray]
+    friction: float
+    bed_mesh: int = 0
+    open_ids: NDArray[np.int64] = field(default_factory=lambda: _EMPTY_IDS.copy())
+    """Grains touching the bed at the last sample (sorted)."""
+    v_in: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    landing: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    """The open contact is a landing on a bump (rebounds when it ends)."""
+    grain_ids: NDArray[np.int64] = field(default_factory=lambda: _EMPTY_IDS.copy())
+    """Every grain seen (sorted), with where it met its last bump (or was first seen)."""
+    bump_xy: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
+    prev_v: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    """The previous sample's velocities, by :attr:`grain_ids` (NaN: not present then)."""
+    landings: int = 0
+    """Landings rebounded from a bump so far."""
+    bumps: int = 0
+    """Bumps met by grains in continuous bed contact so far."""
+
+    @property
+    def sin_max(self) -> float:
+        return max_tilt_sine(self.bump_m, self.diameter)
+
+    def update(self, wall_rows: FloatArray, ids: NDArray[np.int64], x: FloatArray,
+               v: FloatArray, index: int) -> FloatArray | None:
+        """One sample: the wall contacts now, and every grain's id, position and velocity.
+
+        A grain meets a bump only after travelling ``k`` along the bed since its last
+        one: the contacts of a grain chattering on the bed in between are the flat
+        contact's.
+
+        Args:
+            wall_rows: Rows of the wall-contact compute (mesh index in column 12,
+                grain id in column 14).
+            ids, x, v: This process's grains.
+            index: The sample index (keys the random stream).
+
+        Returns:
+            The corrected velocities (nlocal, 3), or ``None`` when nothing changed.
+        """
+        if len(wall_rows):
+            on = wall_rows[:, 12].astype(np.int64) == self.bed_mesh
+            now = np.unique(wall_rows[on, 14].astype(np.int64))
+        else:
+            now = _EMPTY_IDS
+        before = self._carry(ids, x)  # grain rows of the previous sample's velocities
+        order = np.argsort(ids, kind="stable")
+        c_sorted = ids[order]
+        new_v = v.copy()
+        changed = False
+        ended = ~np.isin(self.open_ids, now, assume_unique=True)
+
+        # Landings on a bump that ended: rebound with the arrival velocity.
+        done = ended & self.landing
+        if done.any():
+            at = lookup_rows(c_sorted, order, self.open_ids[done])
+            ok = at >= 0  # gone through the outlet: nothing to correct
+            changed |= self._rebound(new_v, at[ok], self.open_ids[done][ok],
+                                     self.v_in[done][ok], index) > 0
+        kept = ~ended
+        ids_k, v_in, landing = self.open_ids[kept], self.v_in[kept], self.landing[kept]
+        new_ids = now[~np.isin(now, self.open_ids, assume_unique=True)]
+        # Contacts that go on: a grain sliding or rolling a bump diameter meets a bump.
+        if len(ids_k):
+            at = lookup_rows(c_sorted, order, ids_k)
+            due = (at >= 0) & ~landing & self._travelled(ids_k, x, at)
+            if due.any():
+                changed |= self._rebound(new_v, at[due], ids_k[due], v[at[due]], index,
+                                         count_bumps=True) > 0
+                self._bumped(ids_k[due], x[at[due]])
+        # New contacts: a landing on a bump when the grain has travelled k since its last.
+        if len(new_ids):
+            at = lookup_rows(c_sorted, order, new_ids)
+            arrival = before[np.maximum(at, 0)] if len(before) else np.full(
+                (len(new_ids), 3), np.nan)
+            arrival = np.where(np.isnan(arrival), v[np.maximum(at, 0)], arrival)
+            bump = (at >= 0) & (arrival[:, 2] < 0.0) & self._travelled(new_ids, x, at)
+            self._bumped(new_ids[bump], x[at[bump]])
+            all_ids = np.concatenate([ids_k, new_ids])
+            srt = np.argsort(all_ids)
+            self.open_ids = all_ids[srt]
+            self.v_in = np.concatenate([v_in, arrival])[srt]
+            self.landing = np.concatenate([landing, bump])[srt]
+        else:
+            self.open_ids, self.v_in, self.landing = ids_k, v_in, landing
+        self.prev_v = new_v[lookup_rows(c_sorted, order, self.grain_ids)]
+        return new_v if changed else None
+
+    def _carry(self, ids: NDArray[np.int64], x: FloatArray) -> FloatArray:
+        """Keep the grains present now (new ones start their travel here); returns the
+        previous sample's velocity of each present grain, by its row in ``ids``."""
+        prev = np.full((len(ids), 3), np.nan)
+        if len(self.grain_ids):
+            at = lookup_rows(self.grain_ids, np.arange(len(self.grain_ids)), ids)
+            seen = at >= 0
+            prev[seen] = self.prev_v[at[seen]]
+            xy = np.where(seen[:, None], self.bump_xy[np.maximum(at, 0)], x[:, :2])
+        else:
+            xy = x[:, :2].copy()
+        srt = np.argsort(ids, kind="stable")
+        self.grain_ids, self.bump_xy = ids[srt], xy[srt]
+        return prev
+
+    def _travelled(self, gids: NDArray[np.int64], x: FloatArray,
+                   at: NDArray[np.int64]) -> NDArray[np.bool_]:
+        """Grains ``gids`` (rows ``at`` of ``x``) a bump diameter from their last bump."""
+        row = np.searchsorted(self.grain_ids, gids)
+        row = np.minimum(row, max(len(self.grain_ids) - 1, 0))
+        d = x[np.maximum(at, 0), :2] - self.bump_xy[row]
+        return np.hypot(d[:, 0], d[:, 1]) >= self.bump_m
+
+    def _bumped(self, gids: NDArray[np.int64], x: FloatArray) -> None:
+        self.bump_xy[np.searchsorted(self.grain_ids, gids)] = x[:, :2]
+
+    def _rebound(self, v: FloatArray, at: NDArray[np.int64], gids: NDArray[np.int64],
+                 v_in: FloatArray, index: int, *, count_bumps: bool = False) -> int:
+        """Rebound the grains at rows ``at`` of ``v`` from a random bump; returns how many."""
+        if len(at) == 0:
+            return 0
+        u = uniforms(self.seed, gids, index)
+        n = tilted_normals(u[:, 0], u[:, 1], self.sin_max, v_in)
+        vn = np.einsum("ij,ij->i", v_in, n)
+        approaching = vn < 0.0
+        out = collide(v_in, n, self.restitution(np.abs(vn)), self.friction)
+        ok = approaching & (out[:, 2] > 0.0)
+        v[at[ok]] = out[ok]
+        count = int(ok.sum())
+        if count_bumps:
+            self.bumps += count
+        else:
+            self.landings += count
+        return count
+
+    # -- checkpoints ---------------------------------------------------------------------
+    def state(self) -> dict[str, FloatArray]:
+        """Arrays that restore the open bed contacts and the grains' last bumps."""
+        return {"rough_open": np.column_stack([
+                    self.open_ids.astype(float), self.v_in,
+                    self.landing.astype(float)]).reshape(-1, 5),
+                "rough_grains": np.column_stack([
+                    self.grain_ids.astype(float), self.bump_xy, self.prev_v]).reshape(-1, 6),
+                "rough_counts": np.array([float(self.landings), float(self.bumps)])}
+
+    def load_state(self, state: Mapping[str, FloatArray]) -> None:
+        """Restore what :meth:`state` saved."""
+        a = np.asarray(state["rough_open"], dtype=float).reshape(-1, 5)
+        self.open_ids = a[:, 0].astype(np.int64)
+        self.v_in, self.landing = a[:, 1:4].copy(), a[:, 4] > 0.5
+        g = np.asarray(state["rough_grains"], dtype=float).reshape(-1, 6)
+        self.grain_ids = g[:, 0].astype(np.int64)
+        self.bump_xy, self.prev_v = g[:, 1:3].copy(), g[:, 3:6].copy()
+        counts = np.asarray(state["rough_counts"], dtype=float)
+        self.landings, self.bumps = int(counts[0]), int(counts[1])

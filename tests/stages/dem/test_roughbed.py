@@ -1,0 +1,161 @@
+"""The rough bed's rebounds against the hard-sphere law and its bump statistics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from coupler.stages.dem.roughbed import (
+    ROLLING_LIMIT,
+    RoughBed,
+    collide,
+    max_tilt_sine,
+    tilted_normals,
+    uniforms,
+)
+
+D = 7.4e-4
+
+
+def _rows(ids: list[int], mesh: int = 0) -> np.ndarray:
+    """Wall-contact rows (15 columns) of grains touching mesh ``mesh``."""
+    rows = np.zeros((len(ids), 15))
+    rows[:, 12] = mesh
+    rows[:, 14] = ids
+    return rows
+
+
+def _x(dx: float) -> np.ndarray:
+    """One grain at ``dx`` along the bed."""
+    return np.array([[dx, 0.0, 0.0]])
+
+
+def _bed(e: float = 0.5, mu: float = 0.5, bump: float = D) -> RoughBed:
+    return RoughBed(bump_m=bump, diameter=D, seed=7,
+                    restitution=lambda vn: np.full(len(vn), e), friction=mu)
+
+
+def test_largest_tilt_is_the_gap_between_two_bumps() -> None:
+    assert max_tilt_sine(D, D) == pytest.approx(0.5)           # 30 degrees
+    assert max_tilt_sine(1e-9, D) == pytest.approx(0.0, abs=1e-5)
+
+
+def test_tilts_are_uniform_over_the_contact_area() -> None:
+    u = uniforms(3, np.arange(200000), 11)
+    n = tilted_normals(u[:, 0], u[:, 1], 0.5)
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    sin_t = np.hypot(n[:, 0], n[:, 1])
+    # P(sin <= x) = (x / sin_max)^2: the mean of sin is 2/3 sin_max, the median 0.5^0.5.
+    assert sin_t.max() <= 0.5 + 1e-12
+    assert sin_t.mean() == pytest.approx(2.0 / 3.0 * 0.5, rel=5e-3)
+    assert np.median(sin_t) == pytest.approx(0.5 * math.sqrt(0.5), rel=5e-3)
+    # Azimuth uniform: no mean horizontal direction.
+    assert abs(n[:, 0].mean()) < 3e-3 and abs(n[:, 1].mean()) < 3e-3
+
+
+def test_normals_face_the_velocity() -> None:
+    u = uniforms(3, np.arange(1000), 2)
+    v = np.tile([0.3, 0.0, 0.0], (1000, 1))
+    n = tilted_normals(u[:, 0], u[:, 1], 0.5, v)
+    assert np.all(n @ np.array([0.3, 0.0, 0.0]) <= 0.0)
+
+
+def test_stream_depends_on_seed_id_and_index_only() -> None:
+    a = uniforms(5, np.array([10, 20, 30]), 4)
+    b = uniforms(5, np.array([30, 10]), 4)
+    assert np.array_equal(a[[2, 0]], b)
+    assert not np.array_equal(a, uniforms(6, np.array([10, 20, 30]), 4))
+    assert not np.array_equal(a, uniforms(5, np.array([10, 20, 30]), 5))
+
+
+def test_collide_on_a_flat_plane_is_the_hard_sphere_law() -> None:
+    n = np.array([[0.0, 0.0, 1.0]] * 3)
+    v = np.array([[0.0, 0.0, -0.2],        # normal: -e v
+                  [0.3, 0.0, -0.1],        # sliding: loss mu (1 + e) |v_n|
+                  [0.3, 0.0, -0.5]])       # sticking: the rolling limit 2/7
+    out = collide(v, n, 0.5, 0.4)
+    assert out[0] == pytest.approx([0.0, 0.0, 0.1])
+    assert out[1] == pytest.approx([0.3 - 0.4 * 1.5 * 0.1, 0.0, 0.05])
+    assert out[2] == pytest.approx([0.3 * (1 - ROLLING_LIMIT), 0.0, 0.25])
+
+
+def test_collide_on_a_tilted_plane_reflects_about_its_normal() -> None:
+    th = math.radians(20.0)
+    n = np.array([[-math.sin(th), 0.0, math.cos(th)]])
+    v = np.array([[0.3, 0.0, 0.0]])
+    out = collide(v, n, 1.0, 0.0)[0]
+    # Elastic and frictionless: the mirror image, speed kept, rising at 2 theta.
+    assert np.linalg.norm(out) == pytest.approx(0.3)
+    assert math.degrees(math.atan2(out[2], out[0])) == pytest.approx(40.0)
+
+
+def test_a_landing_rebounds_from_a_bump_with_its_arrival_velocity() -> None:
+    bed = _bed()
+    ids = np.array([1, 2])
+    x = np.zeros((2, 3))
+    v_air = np.array([[0.25, 0.0, -0.10], [0.2, 0.0, 0.0]])
+    # First seen 2 mm upstream (more than a bump diameter), in the water.
+    upstream = np.array([[-2e-3, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    assert bed.update(_rows([]), ids, upstream, v_air, 0) is None
+    v_flat = np.array([[0.20, 0.0, -0.01], [0.2, 0.0, 0.0]])
+    assert bed.update(_rows([1]), ids, x, v_flat, 1) is None          # contact begins
+    v_after = np.array([[0.19, 0.0, 0.04], [0.2, 0.0, 0.0]])
+    out = bed.update(_rows([]), ids, x, v_after, 2)                   # contact ended
+    assert out is not None and bed.landings == 1
+    # The rebound of the arrival velocity from the bump drawn for (seed, id 1, sample 2).
+    u = uniforms(7, np.array([1]), 2)
+    n = tilted_normals(u[:, 0], u[:, 1], 0.5, v_air[:1])
+    expected = collide(v_air[:1], n, 0.5, 0.5)[0]
+    if expected[2] > 0:
+        assert out[0] == pytest.approx(expected)
+    else:
+        assert out[0] == pytest.approx(v_after[0])  # it would head into the bed: kept
+    assert out[1] == pytest.approx(v_after[1])      # untouched grain
+
+
+def test_a_sliding_grain_meets_a_bump_every_bump_diameter() -> None:
+    bed = _bed(bump=1e-3)
+    ids = np.array([4])
+    v = np.array([[0.3, 0.0, 0.0]])
+    bed.update(_rows([4]), ids, np.zeros((1, 3)), v, 0)
+    assert bed.update(_rows([4]), ids, np.array([[0.9e-3, 0, 0]]), v, 1) is None
+    out = bed.update(_rows([4]), ids, np.array([[1.1e-3, 0, 0]]), v, 2)
+    assert bed.bumps == 1 and out is not None
+    assert out[0, 2] > 0.0 and out[0, 0] < 0.3   # kicked up, slowed
+    # The contact's end after a bump is not a landing, and the next bump needs k again.
+    assert bed.update(_rows([]), ids, np.array([[1.5e-3, 0, 0]]), out, 3) is None
+    assert bed.landings == 0
+
+
+def test_other_meshes_are_not_the_bed_and_state_round_trips() -> None:
+    bed = _bed()
+    ids = np.array([1])
+    bed.update(_rows([]), ids, np.zeros((1, 3)), np.array([[0.2, 0, -0.1]]), 0)
+    bed.update(_rows([1], mesh=1), ids, np.zeros((1, 3)), np.array([[0.2, 0, -0.1]]), 1)
+    assert len(bed.open_ids) == 0
+    bed.update(_rows([1]), ids, np.zeros((1, 3)), np.array([[0.2, 0, -0.05]]), 2)
+    copy = _bed()
+    copy.load_state(bed.state())
+    assert np.array_equal(copy.open_ids, bed.open_ids)
+    assert np.array_equal(copy.v_in, bed.v_in) and np.array_equal(copy.landing, bed.landing)
+    a = bed.update(_rows([]), ids, np.zeros((1, 3)), np.array([[0.2, 0, 0.02]]), 3)
+    b = copy.update(_rows([]), ids, np.zeros((1, 3)), np.array([[0.2, 0, 0.02]]), 3)
+    assert (a is None and b is None) or np.array_equal(a, b)
+
+
+def test_contacts_within_a_bump_diameter_of_the_last_bump_are_flat() -> None:
+    bed = _bed(bump=1e-3)
+    ids = np.array([5])
+    down = np.array([[0.2, 0.0, -0.05]])
+    up = np.array([[0.2, 0.0, 0.03]])
+    at = _x(0.0)
+    bed.update(_rows([]), ids, _x(-2e-3), down, 0)
+    bed.update(_rows([5]), ids, at, down, 1)                 # lands on a bump ...
+    assert bed.update(_rows([]), ids, at, up, 2) is not None  # ... and rebounds
+    # A chattering contact 0.5 mm on: the flat contact's, nothing changes.
+    bed.update(_rows([]), ids, _x(0.4e-3), down, 3)
+    bed.update(_rows([5]), ids, _x(0.5e-3), down, 4)
+    assert bed.update(_rows([]), ids, _x(0.6e-3), up, 5) is None
+    assert bed.landings == 1
