@@ -35,7 +35,7 @@ figures: run
 # The seed noise of the default case, then the modelling choices ranked against it
 # (docs/BENCHMARKS.md, "Which choices move the answer"); finished runs are reused.
 ensemble: run
-	$(VENV)/bin/coupler ensemble $(RUN) --seeds 4 --jobs 2
+	$(VENV)/bin/coupler ensemble $(RUN) --seeds 8 --jobs 2
 
 sensitivity: ensemble
 	$(VENV)/bin/coupler study $(RUN) --sensitivity --jobs 2

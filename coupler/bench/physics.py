@@ -3,7 +3,8 @@
 The smoke flume cut to one wave (:data:`PHYSICS_OVERRIDES`, the standard study's flume
 with a shorter window) runs its DEM with each combination of :data:`VARIANTS`:
 turbulence off or well-mixed (``dem.turbulence``), collisions dry or wet
-(``dem.restitution``).  Each row gives the DEM's wall and CPU time per step against
+(``dem.restitution``), and the saltation options (``dem.lift``, ``dem.bed_roughness``
+with the rough log law near the bed).  Each row gives the DEM's wall and CPU time per step against
 the run with both off, on the same seed and grains fed the same way (the trajectories
 differ, so the impact counts and the stuck grains do too), the wet rebounds and the
 grains stuck to a bank.  The runs stay in ``WORKDIR/physics/`` and are reused.
@@ -31,6 +32,12 @@ VARIANTS: dict[str, tuple[str, ...]] = {
     "dry, well-mixed turbulence": ("dem.turbulence=well-mixed", "dem.restitution=dry"),
     "wet, no turbulence": ("dem.turbulence=none", "dem.restitution=stokes"),
     "wet, well-mixed turbulence": ("dem.turbulence=well-mixed", "dem.restitution=stokes"),
+    "dry, lift and rough bed": ("dem.turbulence=none", "dem.restitution=dry",
+                                "dem.lift=wiberg-smith", "dem.bed_roughness=stochastic",
+                                "flow.near_bed_profile=rough-log"),
+    "wet, well-mixed, lift and rough bed": (
+        "dem.turbulence=well-mixed", "dem.restitution=stokes", "dem.lift=wiberg-smith",
+        "dem.bed_roughness=stochastic", "flow.near_bed_profile=rough-log"),
 }
 
 
@@ -50,6 +57,7 @@ def bench_physics(workdir: str | Path | None = None) -> list[dict[str, Any]]:
             "us_per_step": 1e6 * dem.get("wall_s", math.nan) / max(1, dem.get("steps", 1)),
             "bank_impacts": sum(v for k, v in dem.get("impacts", {}).items() if k != "bed"),
             "wet_rebounds": dem.get("wet_rebounds", 0),
+            "rough_rebounds": dem.get("rough_landings", 0) + dem.get("rough_bumps", 0),
             "stuck_grains": dem.get("stuck_grains"),
             "sampling_s": dem.get("sampling_s"), "drag_refresh_s": dem.get("drag_refresh_s")})
     base = rows[0]["us_per_step"]

@@ -12,11 +12,16 @@ Lift (``dem.lift = "wiberg-smith"``).  The shear lift of saltation models, Wiber
 Smith (1985, J. Geophys. Res. 90(C4), 7341), from the difference of the flow's speed
 over the grain's top and bottom::
 
-    F_L = 0.5 rho_w C_L (pi d^2 / 4) (|u_r(top)|^2 - |u_r(bottom)|^2),
+    F_L = 0.5 rho_w C_L (pi d^2 / 4) (|u(top)|^2 - |u(bottom)|^2),
 
-with ``u_r`` the horizontal velocity of the mean flow relative to the grain, read
-from the near-bed profile (the sampler's, with its secondary flow) at the centre
-plus and minus a radius, vertically (the bed normal within atan(slope)).  It is
+with ``u`` the horizontal velocity of the mean flow read from the near-bed profile
+(the sampler's, with its secondary flow) at the centre plus and minus a radius,
+vertically (the bed normal within atan(slope)): the fluid's velocities, as the issue
+and the notes state the closure, not the velocities relative to the grain.  Relative
+velocities (``u - v_p``) press a grain that rolls at the fluid's speed at its centre
+onto the bed (its bottom sees ``-v_p``, its top almost nothing), because the profile
+is zero at the DEM's bed plane, where Wiberg and Smith's bed grains put it below the
+resting grain's bottom.  It is
 written into the coupling fix's explicit per-atom force (``dragforce``, which
 ``couple/cfd/force/implicit`` adds every step) at every refresh, like ``Ksl``; the
 fluctuation of ``dem.turbulence`` is not in it.  With the rough log law
@@ -77,12 +82,13 @@ class DragCoupling:
         return self.sampler.velocity(x, clamp=True)
 
     def lift(self, x: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Wiberg-Smith lift (N) on grains at ``x`` moving at ``v``: vertical, (N, 3)."""
+        """Wiberg-Smith lift (N) on grains at ``x``: vertical, (N, 3) (``v`` is not used:
+        the closure reads the fluid's velocities)."""
         if self.lift_factor is None:
             return np.zeros_like(x)
         up = np.array([0.0, 0.0, self.radius])
-        top = self.sampler.velocity(x + up, clamp=True)[:, :2] - v[:, :2]
-        bottom = self.sampler.velocity(x - up, clamp=True)[:, :2] - v[:, :2]
+        top = self.sampler.velocity(x + up, clamp=True)[:, :2]
+        bottom = self.sampler.velocity(x - up, clamp=True)[:, :2]
         out = np.zeros_like(x)
         out[:, 2] = self.lift_factor * (np.einsum("ij,ij->i", top, top)
                                         - np.einsum("ij,ij->i", bottom, bottom))

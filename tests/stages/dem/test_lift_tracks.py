@@ -48,8 +48,8 @@ def test_lift_is_the_wiberg_smith_formula_in_the_rough_log_profile(straight: tup
     x = np.column_stack([np.full(4, s), np.zeros(4), zeta - slope * s])
     v = np.column_stack([vx, np.zeros(4), np.zeros(4)])
     got = drag.lift(x, v)
-    top = _log_law(zeta + 0.5 * d, case) - vx
-    bottom = _log_law(zeta - 0.5 * d, case) - vx
+    top = _log_law(zeta + 0.5 * d, case)
+    bottom = _log_law(zeta - 0.5 * d, case)
     expected = factor * (top**2 - bottom**2)
     assert got[:, :2] == pytest.approx(np.zeros((4, 2)))
     # The sampler's along-channel speed is the depth average times the profile factor.
@@ -57,9 +57,9 @@ def test_lift_is_the_wiberg_smith_formula_in_the_rough_log_profile(straight: tup
     # A grain on the bed feels about its submerged weight at C_L = 0.2 (Shields 3x critical).
     weight = (case.grain.density_kg_m3 - rho) * 9.81 * math.pi * d**3 / 6.0
     assert 0.05 < got[0, 2] / weight < 5.0
-    # Lift falls off with height; a grain moving with the flow at its top feels less.
+    # Lift falls off with height; the fluid's velocities, whatever the grain's.
     assert got[0, 2] > got[1, 2] > got[2, 2] > 0.0
-    assert got[3, 2] < got[0, 2]
+    assert got[3, 2] == got[0, 2]
 
 
 def test_no_lift_without_the_key(straight: tuple) -> None:
