@@ -257,10 +257,11 @@ class Dem:
     dry_restitution: float = _num(0.9, 0.05, 1.0, lo_open=True,
                                   doc="restitution = stokes: e of a collision in air")
     lift: str = _choice(
-        "none", ("none", "wiberg-smith"),
-        doc="wiberg-smith: shear lift F_L = 0.5 rho C_L (pi d^2/4) (u_top^2 - u_bottom^2) from "
-            "the near-bed profile at the grain's top and bottom (Wiberg and Smith 1985; "
-            "stages.dem.drag)")
+        "none", ("none", "wiberg-smith", "fluid-shear"),
+        doc="shear lift F_L = 0.5 rho C_L (pi d^2/4) (u_top^2 - u_bottom^2) from the near-bed "
+            "profile at the grain's top and bottom (Wiberg and Smith 1985; stages.dem.drag): "
+            "wiberg-smith with the velocities relative to the grain, fluid-shear with the "
+            "fluid's own")
     lift_coefficient: float = _num(0.2, 0.0, 2.0,
                                    doc="lift = wiberg-smith: C_L (0.2, Wiberg and Smith 1985)")
     bed_roughness: str = _choice(

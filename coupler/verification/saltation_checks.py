@@ -2,9 +2,9 @@
 
 Free grains (no lid) are fed into a straight channel of the default case's
 cross-section and run through the production DEM (:func:`coupler.stages.dem.worker.run_dem`)
-with the case's lift (forced to ``wiberg-smith``), rough bed (forced to
-``stochastic``) and the rest of its DEM physics (turbulence, restitution) as the
-default case file sets them.  The flow is the uniform flow of the slope and the
+with shear lift (``fluid-shear``, or ``wiberg-smith`` with ``relative_lift = 1``), a
+rough bed (``stochastic``) and the rest of its DEM physics (turbulence, restitution)
+as the default case file sets them.  The flow is the uniform flow of the slope and the
 discharge (with the default case's side-wall friction: its Shields number is the bed's),
 along the channel, with the rough log law near the bed
 (``flow.near_bed_profile = "rough-log"``); no flow solver runs.
@@ -57,9 +57,12 @@ DEFAULTS: dict[str, float] = {
     "slope": 0.01, "discharge": 5.0e-4, "diameter": 7.4e-4,
     "duration": 4.0, "feed": 5.0e-7, "length": 0.6, "develop_m": 0.2,
     "lift_coefficient": 0.2, "bed_roughness_m": 5.0e-4, "seed": 4242.0,
+    "relative_lift": 0.0,
 }
 """``--set`` inputs: slope, discharge (m^3/s), grain diameter (m), simulated time (s),
-feed (m^2/s), channel length (m), development length (m), C_L, bump diameter (m), seed."""
+feed (m^2/s), channel length (m), development length (m), C_L, bump diameter (m), seed,
+and 1 for the lift of the velocities relative to the grain (``dem.lift = "wiberg-smith"``)
+instead of the fluid's (``"fluid-shear"``, the closer of the two: docs/BENCHMARKS.md)."""
 TOLERANCE = 0.30
 MIN_HOPS = 30
 """Fewer hops than this in the measured reach: the means are not a measurement."""
@@ -76,7 +79,8 @@ def saltation_case(p: dict[str, float]) -> Case:
         "flow.near_bed_profile='rough-log'",
         "dem.mode=free", f"dem.duration_s={p['duration']!r}", "dem.spinup_s=0",
         "dem.prefill=false", f"dem.feed_rate_m2_s={p['feed']!r}",
-        "dem.lift='wiberg-smith'", f"dem.lift_coefficient={p['lift_coefficient']!r}",
+        "dem.lift='wiberg-smith'" if p["relative_lift"] else "dem.lift='fluid-shear'",
+        f"dem.lift_coefficient={p['lift_coefficient']!r}",
         "dem.bed_roughness='stochastic'", f"dem.bed_roughness_m={p['bed_roughness_m']!r}",
         "dem.track_stride=1", f"dem.seed={int(p['seed'])}",
         "dem.checkpoint_interval_s=1000", "dem.stats_interval_s=0.02",
@@ -91,6 +95,9 @@ def _validate(p: dict[str, float]) -> None:
     if not 0.0 <= p["lift_coefficient"] <= 2.0:
         raise ValueError(f"check 'saltation': lift_coefficient = {p['lift_coefficient']!r} "
                          "(allowed: 0 to 2)")
+    if p["relative_lift"] not in (0.0, 1.0):
+        raise ValueError(f"check 'saltation': relative_lift = {p['relative_lift']!r} "
+                         "(allowed: 0 or 1)")
     if not 0.0 <= p["develop_m"] < p["length"]:
         raise ValueError(f"check 'saltation': develop_m = {p['develop_m']!r} (allowed: 0 to "
                          f"length = {p['length']!r})")

@@ -8,25 +8,28 @@ step.  With ``dem.turbulence = "random-walk"`` the fluctuation of
 :mod:`coupler.stages.dem.turbulence` is added to ``uf`` at every refresh; with
 ``"well-mixed"`` that of :mod:`coupler.stages.dem.wellmixed` (same per-atom state).
 
-Lift (``dem.lift = "wiberg-smith"``).  The shear lift of saltation models, Wiberg and
-Smith (1985, J. Geophys. Res. 90(C4), 7341), from the difference of the flow's speed
-over the grain's top and bottom::
+Lift (``dem.lift``).  The shear lift of saltation models, Wiberg and Smith (1985,
+J. Geophys. Res. 90(C4), 7341), from the difference of the flow's speed over the
+grain's top and bottom::
 
     F_L = 0.5 rho_w C_L (pi d^2 / 4) (|u(top)|^2 - |u(bottom)|^2),
 
 with ``u`` the horizontal velocity of the mean flow read from the near-bed profile
 (the sampler's, with its secondary flow) at the centre plus and minus a radius,
-vertically (the bed normal within atan(slope)): the fluid's velocities, as the issue
-and the notes state the closure, not the velocities relative to the grain.  Relative
-velocities (``u - v_p``) press a grain that rolls at the fluid's speed at its centre
-onto the bed (its bottom sees ``-v_p``, its top almost nothing), because the profile
-is zero at the DEM's bed plane, where Wiberg and Smith's bed grains put it below the
-resting grain's bottom.  It is
-written into the coupling fix's explicit per-atom force (``dragforce``, which
-``couple/cfd/force/implicit`` adds every step) at every refresh, like ``Ksl``; the
-fluctuation of ``dem.turbulence`` is not in it.  With the rough log law
-(``flow.near_bed_profile = "rough-log"``) the bottom of a grain resting on the bed
-sees no flow (below ``z0``).
+vertically (the bed normal within atan(slope)).  ``"wiberg-smith"`` takes it relative
+to the grain (``u - v_p``), as Wiberg and Smith do: it vanishes for a grain that moves
+with the fluid at its centre and turns downwards for a faster one.  ``"fluid-shear"``
+takes the fluid's own velocities (the closure as the project's notes state it): about
+the submerged weight for a grain resting on the default bed, whatever the grain does.
+The force is written into the coupling fix's explicit per-atom force (``dragforce``,
+which ``couple/cfd/force/implicit`` adds every step) at every refresh, like ``Ksl``;
+the fluctuation of ``dem.turbulence`` is not in it.  With the rough log law
+(``flow.near_bed_profile = "rough-log"``) the flow is 0 at its zero plane.
+
+Zero plane.  On a bed of bumps (``dem.bed_roughness = "stochastic"``) the grains rest
+on the bumps' tops, and the flow's zero plane lies :data:`ZERO_PLANE_OVER_K` of a bump
+diameter below them (Jackson 1981): drag and lift read the profile that much higher.
+On the flat bed the zero plane is the bed.
 """
 
 from __future__ import annotations
@@ -43,7 +46,11 @@ if TYPE_CHECKING:
     from coupler.adapters import liggghts
     from coupler.case.config import Case
 
-__all__ = ["DragCoupling"]
+__all__ = ["ZERO_PLANE_OVER_K", "DragCoupling"]
+
+ZERO_PLANE_OVER_K = 0.3
+"""Depth of the flow's zero plane below the tops of a bed of spheres of diameter k, over
+k (Jackson 1981, J. Fluid Mech. 111, 15: the displacement of about 0.7 k above their base)."""
 
 
 class DragCoupling:
@@ -65,7 +72,13 @@ class DragCoupling:
         self.sampler = load_sampler(case, flow_dir)
         self.factor = factor
         self.lift_factor = lift_factor
+        self.relative_lift = case.dem.lift == "wiberg-smith"
         self.radius = 0.5 * case.grain.diameter_m
+        # A bed of bumps: the flow's zero plane lies below the bumps' tops, where the
+        # grains rest (ZERO_PLANE_OVER_K); the profile is read that much higher.
+        self.zero_plane_m = (ZERO_PLANE_OVER_K * case.dem.bed_roughness_m
+                             if case.dem.bed_roughness == "stochastic" else 0.0)
+        self._lift_up = np.array([0.0, 0.0, self.zero_plane_m])
         self.time_s = 0.0
         # dem.turbulence: the fluctuation needs the refresh interval (the worker's plan).
         self.turbulence: (turbulence.TurbulentFluctuation | wellmixed.WellMixedFluctuation
@@ -79,16 +92,24 @@ class DragCoupling:
 
     def fluid_velocity(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """Fluid velocity at grain centres, clamped onto the water volume."""
+        if self.zero_plane_m:
+            return self.sampler.velocity(x + self._lift_up, clamp=True)
         return self.sampler.velocity(x, clamp=True)
 
     def lift(self, x: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Wiberg-Smith lift (N) on grains at ``x``: vertical, (N, 3) (``v`` is not used:
-        the closure reads the fluid's velocities)."""
+        """Shear lift (N) on grains at ``x`` moving at ``v``: vertical, (N, 3).
+
+        ``wiberg-smith``: the velocities relative to the grain; ``fluid-shear``: the
+        fluid's own.
+        """
         if self.lift_factor is None:
             return np.zeros_like(x)
         up = np.array([0.0, 0.0, self.radius])
-        top = self.sampler.velocity(x + up, clamp=True)[:, :2]
-        bottom = self.sampler.velocity(x - up, clamp=True)[:, :2]
+        top = self.fluid_velocity(x + up)[:, :2]
+        bottom = self.fluid_velocity(x - up)[:, :2]
+        if self.relative_lift:
+            top = top - v[:, :2]
+            bottom = bottom - v[:, :2]
         out = np.zeros_like(x)
         out[:, 2] = self.lift_factor * (np.einsum("ij,ij->i", top, top)
                                         - np.einsum("ij,ij->i", bottom, bottom))

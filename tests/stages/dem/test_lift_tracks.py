@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -34,8 +35,11 @@ def _log_law(z: np.ndarray, case) -> np.ndarray:
     return np.where(z > z0, ustar / kappa * np.log(np.maximum(z, z0) / z0), 0.0)
 
 
-def test_lift_is_the_wiberg_smith_formula_in_the_rough_log_profile(straight: tuple) -> None:
+@pytest.mark.parametrize("form", ["wiberg-smith", "fluid-shear"])
+def test_lift_is_the_wiberg_smith_formula_in_the_rough_log_profile(straight: tuple,
+                                                                   form: str) -> None:
     case, run = straight
+    case = case.replace(dem=dataclasses.replace(case.dem, lift=form))
     d = case.grain.diameter_m
     rho, cl = case.water.density_kg_m3, case.dem.lift_coefficient
     factor = 0.5 * rho * cl * math.pi * d * d / 4.0
@@ -48,8 +52,10 @@ def test_lift_is_the_wiberg_smith_formula_in_the_rough_log_profile(straight: tup
     x = np.column_stack([np.full(4, s), np.zeros(4), zeta - slope * s])
     v = np.column_stack([vx, np.zeros(4), np.zeros(4)])
     got = drag.lift(x, v)
-    top = _log_law(zeta + 0.5 * d, case)
-    bottom = _log_law(zeta - 0.5 * d, case)
+    # Wiberg and Smith's velocities are relative to the grain; fluid-shear's the fluid's.
+    rel = vx if form == "wiberg-smith" else 0.0 * vx
+    top = _log_law(zeta + 0.5 * d, case) - rel
+    bottom = _log_law(zeta - 0.5 * d, case) - rel
     expected = factor * (top**2 - bottom**2)
     assert got[:, :2] == pytest.approx(np.zeros((4, 2)))
     # The sampler's along-channel speed is the depth average times the profile factor.
@@ -57,9 +63,28 @@ def test_lift_is_the_wiberg_smith_formula_in_the_rough_log_profile(straight: tup
     # A grain on the bed feels about its submerged weight at C_L = 0.2 (Shields 3x critical).
     weight = (case.grain.density_kg_m3 - rho) * 9.81 * math.pi * d**3 / 6.0
     assert 0.05 < got[0, 2] / weight < 5.0
-    # Lift falls off with height; the fluid's velocities, whatever the grain's.
+    # Lift falls off with height; a grain moving with the flow feels less (relative) or
+    # the same (the fluid's velocities).
     assert got[0, 2] > got[1, 2] > got[2, 2] > 0.0
-    assert got[3, 2] == got[0, 2]
+    if form == "wiberg-smith":
+        assert got[3, 2] < got[0, 2]
+    else:
+        assert got[3, 2] == got[0, 2]
+
+
+def test_a_bed_of_bumps_moves_the_zero_plane_up(straight: tuple) -> None:
+    case, run = straight
+    k = 1e-3
+    rough = case.replace(dem=dataclasses.replace(case.dem, bed_roughness="stochastic",
+                                                 bed_roughness_m=k))
+    flat = DragCoupling(case, str(run / "flow"), 1.0)
+    bumps = DragCoupling(rough, str(run / "flow"), 1.0)
+    s = case.channel.entry_length_m + 0.05
+    x = np.array([[s, 0.0, 1e-3 - case.channel.slope * s]])
+    assert bumps.zero_plane_m == pytest.approx(0.3 * k)
+    raised = x + np.array([0.0, 0.0, 0.3 * k])
+    assert bumps.fluid_velocity(x) == pytest.approx(flat.fluid_velocity(raised))
+    assert bumps.fluid_velocity(x)[0, 0] > flat.fluid_velocity(x)[0, 0]
 
 
 def test_no_lift_without_the_key(straight: tuple) -> None:
