@@ -35,7 +35,8 @@ LAYERS: tuple[tuple[str, int], ...] = (
     ("coupler.pipeline", 8),
     # Above the pipeline: variants of a run (study, ensemble, sweeps) and the Slurm job chains.
     ("coupler.variants", 9), ("coupler.ensemble", 9), ("coupler.comparison", 9),
-    ("coupler.sweeps", 9), ("coupler.quartz", 9), ("coupler.jobs", 9),
+    ("coupler.sweeps", 9), ("coupler.quartz", 9), ("coupler.flowcompare", 9),
+    ("coupler.jobs", 9),
     ("coupler.cli", 10), ("post.cli", 10),
     ("coupler.verification", 11), ("coupler.bench", 11),
 )

@@ -16,7 +16,17 @@ from types import ModuleType
 from typing import NamedTuple
 
 from coupler import __version__
-from coupler.cli import case, ensemble, erosion, run, status, study, submit, verify
+from coupler.cli import (
+    case,
+    compareflow,
+    ensemble,
+    erosion,
+    run,
+    status,
+    study,
+    submit,
+    verify,
+)
 from coupler.cli import common as pipeline_commands
 from coupler.cli.common import CommandParser, Runner, UsageError
 from coupler.cli.erosion import common as erosion_commands
@@ -38,6 +48,7 @@ COMMANDS: dict[str, Command] = {
     "run": Command(run, pipeline_commands.run_guarded),
     "status": Command(status, pipeline_commands.run_guarded),
     "study": Command(study, pipeline_commands.run_guarded),
+    "compare-flow": Command(compareflow, pipeline_commands.run_guarded),
     "verify": Command(verify, pipeline_commands.run_guarded),
     "ensemble": Command(ensemble, pipeline_commands.run_guarded),
     "submit": Command(submit, pipeline_commands.run_guarded),
