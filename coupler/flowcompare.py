@@ -104,13 +104,15 @@ def near_bed_table(case: Case, model: Any, reference: Any,
                          "angle_model_deg": am, "speed_ref_m_s": sr, "angle_ref_deg": ar})
 
 
-def summarize(table: pd.DataFrame, apexes: np.ndarray, cell_m: float) -> dict[str, Any]:
+def summarize(table: pd.DataFrame, apexes: np.ndarray, cell_m: float,
+              curvature: np.ndarray | None = None) -> dict[str, Any]:
     """The comparison's numbers (module docstring).
 
     ``deviation_rms_deg``: rms of (model - reference) deviation over every point;
     ``near_bed_speed_rel_rms``: rms of the speed difference over the rms reference speed;
     the apex values: the mean over apexes of the centreline deviation at the lowest
-    height, each taken at the station nearest the apex.
+    height, each taken at the station nearest the apex, positive towards the inside of
+    the bend (the sign of ``curvature`` at each apex; without it, the magnitude).
     """
     d_ang = table["angle_model_deg"] - table["angle_ref_deg"]
     d_speed = table["speed_model_m_s"] - table["speed_ref_m_s"]
@@ -118,13 +120,20 @@ def summarize(table: pd.DataFrame, apexes: np.ndarray, cell_m: float) -> dict[st
     centre = table["n_m"].abs() < 1e-12
     sel = table[low & centre]
     model_apex, ref_apex = [], []
-    for a in np.asarray(apexes, dtype=float):
+    apexes = np.asarray(apexes, dtype=float)
+    signs = None if curvature is None else np.sign(np.asarray(curvature, dtype=float))
+    for k, a in enumerate(apexes):
         if len(sel) == 0:
             break
         i = int(np.argmin(np.abs(sel["s_m"].to_numpy() - a)))
         if abs(float(sel["s_m"].iloc[i]) - a) <= cell_m:
-            model_apex.append(abs(float(sel["angle_model_deg"].iloc[i])))
-            ref_apex.append(abs(float(sel["angle_ref_deg"].iloc[i])))
+            m, r = float(sel["angle_model_deg"].iloc[i]), float(sel["angle_ref_deg"].iloc[i])
+            if signs is None:
+                m, r = abs(m), abs(r)
+            else:
+                m, r = m * signs[k], r * signs[k]
+            model_apex.append(m)
+            ref_apex.append(r)
     per_height = {}
     for z, g in table.groupby("z_m"):
         dz = g["angle_model_deg"] - g["angle_ref_deg"]
@@ -171,7 +180,8 @@ def _figure(table: pd.DataFrame, apexes: np.ndarray, path: Path) -> None:
 
 
 def compare_flow(run_dir: str | Path, *, reference: str = "rans3d", layers: int = 20,
-                 nprocs: int = 1, progress: ProgressCallback | None = None) -> dict[str, Any]:
+                 nprocs: int = 1, progress: ProgressCallback | None = None,
+                 reference_overrides: tuple[str, ...] = ()) -> dict[str, Any]:
     """Run (or reuse) the reference flow on RUN's geometry and compare (module docstring).
 
     Args:
@@ -180,6 +190,8 @@ def compare_flow(run_dir: str | Path, *, reference: str = "rans3d", layers: int 
         layers: The reference's layers over the depth (:data:`LAYERS_RANGE`).
         nprocs: MPI ranks of the reference's solver.
         progress: Progress callback of the reference's stages.
+        reference_overrides: Further ``section.key=value`` overrides of the reference's
+            case (its solver controls, say).
 
     Returns:
         The summary written to ``RUN/compare-flow/summary.json``.
@@ -204,7 +216,8 @@ def compare_flow(run_dir: str | Path, *, reference: str = "rans3d", layers: int 
     ref_dir = out / "reference"
     out.mkdir(parents=True, exist_ok=True)
     prepare_variant(run.case_path, ref_dir,
-                    (f"flow.model='{reference}'", f"mesh.layers_3d={layers}"))
+                    (f"flow.model='{reference}'", f"mesh.layers_3d={layers}",
+                     *reference_overrides))
     reuse_stages(ref_dir, reuse_pool(run_dir, out))
     # Only the flow: the reference's grains are not asked for.
     pipeline.run(ref_dir, stages=("geometry", "flow"), nprocs=nprocs, progress=progress)
@@ -213,8 +226,9 @@ def compare_flow(run_dir: str | Path, *, reference: str = "rans3d", layers: int 
     ref = load_sampler(ref_run.case, ref_run.stage_dir("flow"))
     table = near_bed_table(case, model, ref)
     table.to_csv(out / "near_bed.csv", index=False, float_format="%.9g")
-    apexes = Centerline(case.channel).bed_apexes()
-    summary = summarize(table, apexes, case.mesh.cell_length_m)
+    cl = Centerline(case.channel)
+    apexes = cl.bed_apexes()
+    summary = summarize(table, apexes, case.mesh.cell_length_m, cl.curvature(apexes))
     summary.update({
         "reference": reference, "layers": layers,
         "model": case.flow.model, "secondary_flow": case.flow.secondary_flow,

@@ -6,6 +6,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from small_flume import small_case
 
@@ -76,3 +77,36 @@ def test_bad_options_exit_2_with_one_line(tmp_path: Path, capsys: pytest.Capture
     assert len(err) == 1 and "rans3d" in err[0]
     assert main(["compare-flow", str(tmp_path)]) == 2
     assert "no finished flow" in capsys.readouterr().err
+
+
+@pytest.mark.openfoam
+@pytest.mark.gmsh
+@pytest.mark.slow
+def test_compare_flow_on_a_real_run_is_cached(tmp_path: Path) -> None:
+    from coupler import pipeline
+    from coupler.adapters import gmsh as gmsh_adapter
+    from coupler.adapters import openfoam
+    from coupler.flowcompare import compare_flow
+    from coupler.resources import cases_dir
+
+    if not (openfoam.available() and gmsh_adapter.GMSH_AVAILABLE):
+        pytest.skip("OpenFOAM or gmsh missing")
+    run = tmp_path / "run"
+    pipeline.create_run(cases_dir() / "mishra2016.toml", run, overrides=(
+        "channel.waves=1", "channel.wavelength_m=0.5", "channel.entry_length_m=0.05",
+        "channel.exit_length_m=0.05", "mesh.cell_length_m=0.01", "mesh.cells_across=6",
+        "flow.model='depth-averaged'"))
+    pipeline.run(run, stages=("geometry", "flow"))
+    quick = ("flow.max_depth_iterations=2", "flow.tolerance=1e-4")
+    first = compare_flow(run, layers=20, reference_overrides=quick)
+    table = pd.read_csv(run / "compare-flow" / "near_bed.csv")
+    assert list(table.columns) == list(COLUMNS) and len(table) == first["points"]
+    # Both flows turn the near-bed flow inwards at the apex: the same sign of deviation.
+    assert first["apex_deviation_ref_deg"] > 0 and first["apex_deviation_model_deg"] > 0
+    assert math.isfinite(first["near_bed_speed_rel_rms"]) and first["near_bed_speed_rel_rms"] > 0
+    assert (run / "compare-flow" / "near_bed.png").stat().st_size > 0
+    # A second call reruns no solver: the reference is up to date.
+    stamp = (run / "compare-flow" / "reference" / "flow").stat().st_mtime_ns
+    again = compare_flow(run, layers=20, reference_overrides=quick)
+    assert again["deviation_rms_deg"] == first["deviation_rms_deg"]
+    assert (run / "compare-flow" / "reference" / "flow").stat().st_mtime_ns == stamp
