@@ -54,6 +54,10 @@ REFERENCES = ("rans3d",)
 LAYERS_RANGE = (20, 200)
 SIDE_FRACTION = 0.35
 """Cross-stream positions: the centreline and this fraction of the width either side."""
+REFERENCE_SOLVER = ("flow.tolerance=1e-5",)
+"""The reference's residual tolerance: 1e-5 fixes the straight channel's profile and slope
+to 1e-6 of the 1e-6 solution's (``coupler.verification.rans3d_checks``), in fewer
+iterations."""
 COLUMNS = ("s_m", "n_m", "z_m", "speed_model_m_s", "angle_model_deg", "speed_ref_m_s",
            "angle_ref_deg")
 
@@ -217,7 +221,7 @@ def compare_flow(run_dir: str | Path, *, reference: str = "rans3d", layers: int 
     out.mkdir(parents=True, exist_ok=True)
     prepare_variant(run.case_path, ref_dir,
                     (f"flow.model='{reference}'", f"mesh.layers_3d={layers}",
-                     *reference_overrides))
+                     *REFERENCE_SOLVER, *reference_overrides))
     reuse_stages(ref_dir, reuse_pool(run_dir, out))
     # Only the flow: the reference's grains are not asked for.
     pipeline.run(ref_dir, stages=("geometry", "flow"), nprocs=nprocs, progress=progress)

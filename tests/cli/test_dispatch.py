@@ -18,7 +18,8 @@ from coupler.bench.synthetic import make_run, write_run
 from coupler.case.config import Case
 from coupler.cli import dispatch, erosion, erosion_main, main
 
-PIPELINE_COMMANDS = ("case", "run", "status", "study", "verify", "ensemble", "submit")
+PIPELINE_COMMANDS = ("case", "run", "status", "study", "compare-flow", "verify", "ensemble",
+                     "submit")
 
 
 @pytest.fixture(scope="module")
