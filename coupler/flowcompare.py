@@ -28,7 +28,6 @@ and banks; its banks are no-slip only.
 
 from __future__ import annotations
 
-import logging
 import math
 from pathlib import Path
 from typing import Any
@@ -47,8 +46,6 @@ from coupler.variants import prepare_variant, reuse_pool, reuse_stages
 
 __all__ = ["COLUMNS", "LAYERS_RANGE", "REFERENCES", "SIDE_FRACTION", "compare_flow",
            "near_bed_table", "summarize"]
-
-log = logging.getLogger(__name__)
 
 REFERENCES = ("rans3d",)
 LAYERS_RANGE = (20, 200)
@@ -118,8 +115,6 @@ def summarize(table: pd.DataFrame, apexes: np.ndarray, cell_m: float,
     height, each taken at the station nearest the apex, positive towards the inside of
     the bend (the sign of ``curvature`` at each apex; without it, the magnitude).
     """
-    d_ang = table["angle_model_deg"] - table["angle_ref_deg"]
-    d_speed = table["speed_model_m_s"] - table["speed_ref_m_s"]
     low = table["z_m"] == table["z_m"].min()
     centre = table["n_m"].abs() < 1e-12
     sel = table[low & centre]
@@ -138,23 +133,22 @@ def summarize(table: pd.DataFrame, apexes: np.ndarray, cell_m: float,
                 m, r = m * signs[k], r * signs[k]
             model_apex.append(m)
             ref_apex.append(r)
-    per_height = {}
-    for z, g in table.groupby("z_m"):
-        dz = g["angle_model_deg"] - g["angle_ref_deg"]
-        per_height[f"{z:.6g}"] = {
-            "deviation_rms_deg": float(np.sqrt(np.mean(dz**2))),
-            "near_bed_speed_rel_rms": float(
-                np.sqrt(np.mean((g["speed_model_m_s"] - g["speed_ref_m_s"]) ** 2))
-                / np.sqrt(np.mean(g["speed_ref_m_s"] ** 2)))}
     return {
-        "deviation_rms_deg": float(np.sqrt(np.mean(d_ang**2))),
-        "near_bed_speed_rel_rms": float(np.sqrt(np.mean(d_speed**2))
-                                        / np.sqrt(np.mean(table["speed_ref_m_s"] ** 2))),
+        **_differences(table),
         "apex_deviation_model_deg": float(np.mean(model_apex)) if model_apex else None,
         "apex_deviation_ref_deg": float(np.mean(ref_apex)) if ref_apex else None,
         "points": len(table),
-        "per_height": per_height,
+        "per_height": {f"{z:.6g}": _differences(g) for z, g in table.groupby("z_m")},
     }
+
+
+def _differences(g: pd.DataFrame) -> dict[str, float]:
+    """rms of the deviation difference, and of the speed difference over the reference's."""
+    d_ang = g["angle_model_deg"] - g["angle_ref_deg"]
+    d_speed = g["speed_model_m_s"] - g["speed_ref_m_s"]
+    return {"deviation_rms_deg": float(np.sqrt(np.mean(d_ang**2))),
+            "near_bed_speed_rel_rms": float(np.sqrt(np.mean(d_speed**2))
+                                            / np.sqrt(np.mean(g["speed_ref_m_s"] ** 2)))}
 
 
 def _figure(table: pd.DataFrame, apexes: np.ndarray, path: Path) -> None:

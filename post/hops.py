@@ -340,8 +340,8 @@ def hop_summary(hops: pd.DataFrame, d: float) -> dict[str, Any]:
 
 # -- grain speeds from the snapshots --------------------------------------------
 
-def speed_spread(stats: pd.DataFrame, s_min: float | None = None, *, spinup_s: float = 0.0,
-                 x_min: float | None = None) -> dict[str, Any]:
+def speed_spread(stats: pd.DataFrame, s_min: float | None = None, *,
+                 spinup_s: float = 0.0) -> dict[str, Any]:
     """Spread of the horizontal grain speed ``|(vx, vy)|`` over the snapshots.
 
     Every snapshot of every grain counts once (a grain seen in ten snapshots weighs
@@ -350,18 +350,17 @@ def speed_spread(stats: pd.DataFrame, s_min: float | None = None, *, spinup_s: f
     one (``ddof = 0``).
 
     Args:
-        stats: Grain snapshots, ``t, id, vx, vy`` and ``s`` (with ``s_min``) or ``x``
-            (with ``x_min``): :func:`post.records.read_stats`.
+        stats: Grain snapshots, ``t, id, vx, vy`` and ``s`` (with ``s_min``):
+            :func:`post.records.read_stats`.
         s_min: Only grains at ``s >= s_min`` (m), to leave out those still falling
             from the feed.
         spinup_s: Only snapshots at ``t >= spinup_s`` (the recording window).
-        x_min: Only grains at ``x >= x_min`` (m, planform), as ``s_min``.
 
     Returns:
         ``grain_speed_mean_m_s``, ``grain_speed_sd_m_s``, ``grain_speed_cv``
         (sd / mean, ``None`` for a zero mean), ``grain_speed_p10_m_s``,
         ``grain_speed_p90_m_s``, with the ``samples`` and ``grains`` counted and the
-        cuts applied (``spinup_s``, ``s_min_m``, ``x_min_m``).
+        cuts applied (``spinup_s``, ``s_min_m``).
 
     Raises:
         PostError: No snapshot is left after the cuts.
@@ -369,14 +368,11 @@ def speed_spread(stats: pd.DataFrame, s_min: float | None = None, *, spinup_s: f
     keep = stats["t"].to_numpy(float) >= spinup_s
     if s_min is not None:
         keep &= stats["s"].to_numpy(float) >= s_min
-    if x_min is not None:
-        keep &= stats["x"].to_numpy(float) >= x_min
     speed = np.hypot(stats["vx"].to_numpy(float)[keep], stats["vy"].to_numpy(float)[keep])
     if not len(speed):
         cuts = ", ".join(c for c in (
             f"t >= {spinup_s:g} s",
-            f"s >= {s_min:g} m" if s_min is not None else "",
-            f"x >= {x_min:g} m" if x_min is not None else "") if c)
+            f"s >= {s_min:g} m" if s_min is not None else "") if c)
         raise PostError(f"no grain snapshot with {cuts} for the speed spread")
     mean = float(speed.mean())
     sd = float(speed.std())
@@ -391,5 +387,4 @@ def speed_spread(stats: pd.DataFrame, s_min: float | None = None, *, spinup_s: f
         "grains": int(pd.unique(stats["id"].to_numpy()[keep]).size),
         "spinup_s": float(spinup_s),
         "s_min_m": None if s_min is None else float(s_min),
-        "x_min_m": None if x_min is None else float(x_min),
     }

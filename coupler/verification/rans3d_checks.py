@@ -37,14 +37,15 @@ from coupler.stages.flow.rans3d.solver import (
     section_discharges_3d,
     solve_at_depth,
 )
+from coupler.stages.flow.secondary import spiral_deviation_coefficient
 from coupler.verification.registry import Quantity, VerifyResult, quantity
 
 if TYPE_CHECKING:
     from coupler.stages.flow.rans3d.solver import DepthSolution
 
 __all__ = [
-    "BEND_A",
     "CHECKS",
+    "bend_coefficients",
     "bend_deviation_3d",
     "check_bend",
     "check_straight",
@@ -174,13 +175,16 @@ def check_straight(overrides: dict[str, float]) -> VerifyResult:
                         wall_s=time.monotonic() - t0, inputs=inputs)
 
 
-BEND_A: dict[str, str] = {
-    "engelund": "Engelund (1974): A = 7",
-    "rozovskii": "Rozovskii (1957): A = (2/kappa^2)(1 - sqrt(Cf)/kappa)",
-    "de-vriend": "de Vriend (1977), Delft3D's: A = (2/kappa^2)(1 - sqrt(Cf)/(2 kappa))",
-}
-"""The closed forms of ``tan(delta) = A h/r`` the bend check spans (fully developed,
-wide channel)."""
+def bend_coefficients(cf: float, kappa: float) -> dict[str, float]:
+    """A of the closed forms ``tan(delta) = A h/r`` the bend check spans (fully developed
+    flow in a wide channel): Engelund (1974), A = 7; Rozovskii (1957),
+    ``(2/kappa^2)(1 - sqrt(Cf)/kappa)``; de Vriend (1977), Delft3D's,
+    ``(2/kappa^2)(1 - sqrt(Cf)/(2 kappa))`` (:func:`spiral_deviation_coefficient`)."""
+    return {"engelund": 7.0,
+            "rozovskii": 2.0 / kappa**2 * (1.0 - math.sqrt(cf) / kappa),
+            "de-vriend": spiral_deviation_coefficient(cf, kappa)}
+
+
 _BEND_DEFAULTS: dict[str, float] = {"radius_over_width": 10.0, "angle_deg": 90.0,
                                     "layers": 20.0}
 MESH_TOL = 0.10
@@ -248,7 +252,7 @@ def check_bend(overrides: dict[str, float]) -> VerifyResult:
     cross-section (5 cm, slope 0.01, 0.5 L/s).  At mid-bend, in the middle 60 % of the
     width, the bed shear stress deviates from the depth-averaged flow by ``delta``;
     the published closed forms ``tan(delta) = A h/r`` of fully developed flow in a wide
-    channel (:data:`BEND_A`) differ in A (7 to 11.4 at this Cf), and the 3-D value must
+    channel (:func:`bend_coefficients`) differ in A (7 to 11.4 at this Cf), and the 3-D value must
     lie within that range, widened by the mesh error (:data:`MESH_TOL`), around its
     middle.  The default case's 2-D closure's equilibrium deviation
     (:func:`closure_deviations`) is compared with the 3-D one within
@@ -281,10 +285,7 @@ def check_bend(overrides: dict[str, float]) -> VerifyResult:
         sol = solve_at_depth(case, cl, mesh_dir, thickness, Path(tmp) / "case", hyd.depth_m)
     mid = cl.meander_start + 0.5 * cl.arc
     delta = bend_deviation_3d(sol, cl, mid)
-    kappa, cf = case.flow.kappa, hyd.cf_bed
-    a = {"engelund": 7.0,
-         "rozovskii": 2.0 / kappa**2 * (1.0 - math.sqrt(cf) / kappa),
-         "de-vriend": 2.0 / kappa**2 * (1.0 - 0.5 * math.sqrt(cf) / kappa)}
+    a = bend_coefficients(hyd.cf_bed, case.flow.kappa)
     lo, hi = (math.atan(min(a.values()) * hyd.depth_m / radius),
               math.atan(max(a.values()) * hyd.depth_m / radius))
     middle = 0.5 * (lo + hi)

@@ -36,10 +36,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-import pandas as pd
-
 from coupler.bench.synthetic import write_synthetic_upstream
 from coupler.case.config import Case, load_case
+from coupler.case.geometry import Centerline
 from coupler.case.hydraulics import uniform_flow
 from coupler.resources import cases_dir
 from coupler.stages.dem.worker import run_dem
@@ -106,6 +105,7 @@ def _validate(p: dict[str, float]) -> None:
 def measure(case: Case, dem_dir: Path, develop_m: float) -> dict[str, Any]:
     """Hops and grain speeds in the measured reach of a finished run (:mod:`post.hops`)."""
     from post.hops import hop_summary, hop_table, read_tracks, speed_spread
+    from post.records import read_stats
 
     d = case.grain.diameter_m
     ch = case.channel
@@ -113,9 +113,8 @@ def measure(case: Case, dem_dir: Path, develop_m: float) -> dict[str, Any]:
     s1 = ch.entry_length_m + ch.waves * ch.wavelength_m
     hops = hop_table(read_tracks(dem_dir), min_height_m=0.1 * d)
     hops = hops[(hops["s_start"] >= s0) & (hops["s_end"] <= s1)]
-    stats = pd.read_csv(dem_dir / "stats.csv")
-    # Straight channel along x from the inlet: s = x.
-    spread = speed_spread(stats[(stats["x"] >= s0) & (stats["x"] <= s1)])
+    stats = read_stats(dem_dir, Centerline(case.channel))
+    spread = speed_spread(stats[stats["s"] <= s1], s_min=s0)
     return {"hops": hops, "summary": hop_summary(hops, d), "spread": spread}
 
 

@@ -78,7 +78,7 @@ class DragCoupling:
         # grains rest (ZERO_PLANE_OVER_K); the profile is read that much higher.
         self.zero_plane_m = (ZERO_PLANE_OVER_K * case.dem.bed_roughness_m
                              if case.dem.bed_roughness == "stochastic" else 0.0)
-        self._lift_up = np.array([0.0, 0.0, self.zero_plane_m])
+        self._zero_plane_up = np.array([0.0, 0.0, self.zero_plane_m])
         self.time_s = 0.0
         # dem.turbulence: the fluctuation needs the refresh interval (the worker's plan).
         self.turbulence: (turbulence.TurbulentFluctuation | wellmixed.WellMixedFluctuation
@@ -93,7 +93,7 @@ class DragCoupling:
     def fluid_velocity(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         """Fluid velocity at grain centres, clamped onto the water volume."""
         if self.zero_plane_m:
-            return self.sampler.velocity(x + self._lift_up, clamp=True)
+            return self.sampler.velocity(x + self._zero_plane_up, clamp=True)
         return self.sampler.velocity(x, clamp=True)
 
     def lift(self, x: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -38,7 +38,7 @@ into the bed is not applied: the flat contact's stands.  The spin is left as the
 contact left it.
 
 Random numbers: Philox4x32-10 keyed by ``(dem.seed, a tag)`` with the counter
-``(sample index, grain id)`` (:func:`coupler.stages.dem.turbulence.philox4x32`).
+``(sample index, grain id)`` (:func:`coupler.stages.dem.turbulence.keyed_uniforms`).
 One rank only: the open contacts live in the process.
 """
 
@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from coupler.stages.dem.turbulence import philox4x32
+from coupler.stages.dem.turbulence import keyed_uniforms
 from coupler.stages.dem.wet import lookup_rows
 
 __all__ = ["ROLLING_LIMIT", "RoughBed", "collide", "max_tilt_sine", "tilted_normals",
@@ -72,15 +72,8 @@ def max_tilt_sine(bump_m: float, diameter: float) -> float:
 
 
 def uniforms(seed: int, ids: NDArray[np.int64], index: int) -> FloatArray:
-    """Four uniforms in (0, 1) per grain, from ``(seed, id, index)`` only."""
-    ids = np.asarray(ids, dtype=np.int64)
-    ctr = np.zeros((len(ids), 4), dtype=np.uint64)
-    ctr[:, 0] = np.uint64(index & 0xFFFFFFFF)
-    ctr[:, 1] = np.uint64((index >> 32) & 0xFFFFFFFF)
-    ctr[:, 2] = ids.astype(np.uint64) & np.uint64(0xFFFFFFFF)
-    ctr[:, 3] = (ids.astype(np.uint64) >> np.uint64(32)) & np.uint64(0xFFFFFFFF)
-    w = philox4x32(ctr, (seed & 0xFFFFFFFF, _STREAM_TAG))
-    return (w.astype(np.float64) + 0.5) * (1.0 / 4294967296.0)
+    """Four uniforms in (0, 1) per grain, from ``(seed, id, index)`` only (the bumps' stream)."""
+    return keyed_uniforms(seed, _STREAM_TAG, ids, index)
 
 
 def tilted_normals(u1: FloatArray, u2: FloatArray, sin_max: float,
@@ -178,9 +171,9 @@ class RoughBed:
             now = np.unique(wall_rows[on, 14].astype(np.int64))
         else:
             now = _EMPTY_IDS
-        before = self._carry(ids, x)  # grain rows of the previous sample's velocities
         order = np.argsort(ids, kind="stable")
         c_sorted = ids[order]
+        before = self._carry(ids, x, order)  # by row of ids: the previous sample's velocity
         new_v = v.copy()
         changed = False
         ended = ~np.isin(self.open_ids, now, assume_unique=True)
@@ -218,12 +211,13 @@ class RoughBed:
             self.landing = np.concatenate([landing, bump])[srt]
         else:
             self.open_ids, self.v_in, self.landing = ids_k, v_in, landing
-        self.prev_v = new_v[lookup_rows(c_sorted, order, self.grain_ids)]
+        self.prev_v = new_v[order]  # grain_ids is ids[order]
         return new_v if changed else None
 
-    def _carry(self, ids: NDArray[np.int64], x: FloatArray) -> FloatArray:
-        """Keep the grains present now (new ones start their travel here); returns the
-        previous sample's velocity of each present grain, by its row in ``ids``."""
+    def _carry(self, ids: NDArray[np.int64], x: FloatArray,
+               order: NDArray[np.int64]) -> FloatArray:
+        """Keep the grains present now (new ones start their travel here), sorted by
+        ``order``; returns the previous sample's velocity of each, by its row in ``ids``."""
         prev = np.full((len(ids), 3), np.nan)
         if len(self.grain_ids):
             at = lookup_rows(self.grain_ids, np.arange(len(self.grain_ids)), ids)
@@ -232,8 +226,7 @@ class RoughBed:
             xy = np.where(seen[:, None], self.bump_xy[np.maximum(at, 0)], x[:, :2])
         else:
             xy = x[:, :2].copy()
-        srt = np.argsort(ids, kind="stable")
-        self.grain_ids, self.bump_xy = ids[srt], xy[srt]
+        self.grain_ids, self.bump_xy = ids[order], xy[order]
         return prev
 
     def _travelled(self, gids: NDArray[np.int64], x: FloatArray,

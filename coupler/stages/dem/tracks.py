@@ -100,11 +100,6 @@ class TrackRecorder:
                    delimiter=",")
         self.rows += len(rows)
 
-    def forget(self, present: NDArray[np.int64]) -> None:
-        """Drop the grains no longer present (keeps the state small)."""
-        keep = np.isin(self.ids, present)
-        self.ids, self.flags = self.ids[keep], self.flags[keep]
-
     def flush(self) -> int:
         """Flush and return the file's size (for checkpoints)."""
         self._file.flush()

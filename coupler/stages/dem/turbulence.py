@@ -52,7 +52,8 @@ if TYPE_CHECKING:
     from coupler.stages.flow.sampler import FlowSampler
 
 __all__ = ["NEZU_NAKAGAWA", "PROPERTY", "GrainFlow", "TurbulentFluctuation", "grain_flow",
-           "lagrangian_constant", "normals", "ou_step", "philox4x32", "to_dem_frame"]
+           "keyed_uniforms", "lagrangian_constant", "normals", "ou_step", "philox4x32",
+           "to_dem_frame"]
 
 FloatArray = NDArray[np.float64]
 
@@ -97,10 +98,15 @@ def philox4x32(counter: NDArray[np.uint64], key: tuple[int, int],
     return np.stack([c0, c1, c2, c3], axis=1)
 
 
-def normals(seed: int, ids: NDArray[np.int64], index: int) -> FloatArray:
-    """Three standard normals per grain for one refresh, from ``(seed, id, index)`` only.
+def keyed_uniforms(seed: int, tag: int, ids: NDArray[np.int64], index: int) -> FloatArray:
+    """Four uniforms ``(w + 1/2) / 2^32`` in (0, 1) per grain: one Philox block keyed by
+    ``(seed, tag)`` with the counter ``(index, id)``, so from those alone.
 
-    Box-Muller on the four uniforms ``(w + 1/2) / 2^32`` of one Philox block.
+    Args:
+        seed: ``dem.seed``.
+        tag: The stream's second key word (each model its own).
+        ids: Grain ids (N,).
+        index: The refresh or sample index.
     """
     ids = np.asarray(ids, dtype=np.int64)
     ctr = np.zeros((len(ids), 4), dtype=np.uint64)
@@ -108,8 +114,16 @@ def normals(seed: int, ids: NDArray[np.int64], index: int) -> FloatArray:
     ctr[:, 1] = np.uint64((index >> 32) & _MASK)
     ctr[:, 2] = ids.astype(np.uint64) & np.uint64(_MASK)
     ctr[:, 3] = (ids.astype(np.uint64) >> np.uint64(32)) & np.uint64(_MASK)
-    w = philox4x32(ctr, (seed & _MASK, _STREAM_TAG))
-    u = (w.astype(np.float64) + 0.5) * (1.0 / 4294967296.0)
+    w = philox4x32(ctr, (seed & _MASK, tag & _MASK))
+    return (w.astype(np.float64) + 0.5) * (1.0 / 4294967296.0)
+
+
+def normals(seed: int, ids: NDArray[np.int64], index: int) -> FloatArray:
+    """Three standard normals per grain for one refresh, from ``(seed, id, index)`` only.
+
+    Box-Muller on the four uniforms of one Philox block (:func:`keyed_uniforms`).
+    """
+    u = keyed_uniforms(seed, _STREAM_TAG, ids, index)
     r0 = np.sqrt(-2.0 * np.log(u[:, 0]))
     r1 = np.sqrt(-2.0 * np.log(u[:, 2]))
     a0, a1 = 2.0 * math.pi * u[:, 1], 2.0 * math.pi * u[:, 3]

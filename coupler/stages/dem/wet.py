@@ -151,10 +151,14 @@ class WetRebound:
     corrected: int = 0
     """Rebounds corrected so far (grain-wall and grain-grain)."""
 
+    def restitution(self, v_in: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``e_wet(St(v_in))`` of rebounds approaching at normal speeds ``v_in``."""
+        st = stokes_number(np.asarray(v_in, dtype=float), self.diameter, self.rho_s, self.mu)
+        return np.asarray(wet_restitution(st, self.e_dry), dtype=float)
+
     def factor(self, v_in: NDArray[np.float64]) -> NDArray[np.float64]:
         """``e_wet(St(v_in)) / e_dry``: the share of the dry rebound the water leaves."""
-        st = stokes_number(np.asarray(v_in, dtype=float), self.diameter, self.rho_s, self.mu)
-        return np.asarray(wet_restitution(st, self.e_dry), dtype=float) / self.e_dry
+        return self.restitution(v_in) / self.e_dry
 
     def update(self, wall_rows: NDArray[np.float64], pair_rows: NDArray[np.float64],
                ids: NDArray[np.int64], x: NDArray[np.float64],

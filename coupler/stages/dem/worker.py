@@ -134,7 +134,7 @@ from coupler.stages.dem.report import dem_progress
 from coupler.stages.dem.roughbed import RoughBed
 from coupler.stages.dem.stuck import BankContactTracker
 from coupler.stages.dem.tracks import TRACKS_FILE, TrackRecorder
-from coupler.stages.dem.wet import WET_INPUT, WetRebound, stokes_number, wet_restitution
+from coupler.stages.dem.wet import WET_INPUT, WetRebound
 
 if TYPE_CHECKING:
     from coupler.case.config import Case
@@ -197,18 +197,14 @@ class SpinupState:
 
 def rough_bed(case: Case, wet: WetRebound | None) -> RoughBed:
     """The rough bed of ``case``: its rebounds take the wet restitution when ``wet`` runs."""
-    if wet is None:
-        e_wall = case.wall.restitution
+    e_wall = case.wall.restitution
 
-        def restitution(vn: NDArray[np.float64]) -> NDArray[np.float64]:
-            return np.full(len(vn), e_wall)
-    else:
-        def restitution(vn: NDArray[np.float64]) -> NDArray[np.float64]:
-            st = stokes_number(vn, wet.diameter, wet.rho_s, wet.mu)
-            return np.asarray(wet_restitution(st, wet.e_dry), dtype=float)
+    def dry(vn: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.full(len(vn), e_wall)
+
     return RoughBed(bump_m=case.dem.bed_roughness_m, diameter=case.grain.diameter_m,
-                    seed=case.dem.seed, restitution=restitution, friction=case.wall.friction,
-                    bed_mesh=BED_MESH)
+                    seed=case.dem.seed, restitution=dry if wet is None else wet.restitution,
+                    friction=case.wall.friction, bed_mesh=BED_MESH)
 
 
 def _feed_counts(lmp: liggghts.Liggghts) -> tuple[float, float]:
