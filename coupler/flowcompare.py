@@ -21,9 +21,18 @@ angle_model_deg, speed_ref_m_s, angle_ref_deg``), ``summary.json`` (``deviation_
 and ``near_bed_speed_rel_rms`` over every point, ``apex_deviation_model_deg`` and
 ``apex_deviation_ref_deg`` at the apexes' centreline at ``d/2``) and ``near_bed.png``.
 
-Not done (issue 22): the reference's lid follows the uniform depth its own iteration
-finds, not RUN's computed surface; its layers are uniform, not graded towards the bed
-and banks; its banks are no-slip only.
+The reference's set-up (:data:`REFERENCE_DEFAULTS`, each an option):
+
+* ``lid``: ``shallow-water`` puts its rigid lid at the surface of the case's
+  shallow-water solve (``flow.lid_3d``; the usual practice of 3-D river models),
+  ``solved-depth`` at the uniform depth its own iteration finds;
+* ``banks``: ``no-slip`` smooth walls or ``slip`` (``flow.banks_3d``);
+* ``ks``: ``manning-strickler``, the bed roughness of RUN's Manning n, or ``grain``,
+  ``flow.ks_over_d`` grain diameters (``flow.ks_3d``);
+* ``cells_across``: RUN's by default; more resolve the secondary cells better (measured
+  in docs/BENCHMARKS.md).
+
+Not done (issue 22): its layers are uniform, not graded towards the bed and banks.
 """
 
 from __future__ import annotations
@@ -44,11 +53,20 @@ from coupler.errors import CaseError, RunError
 from coupler.progress import ProgressCallback
 from coupler.variants import prepare_variant, reuse_pool, reuse_stages
 
-__all__ = ["COLUMNS", "LAYERS_RANGE", "REFERENCES", "SIDE_FRACTION", "compare_flow",
-           "near_bed_table", "summarize"]
+__all__ = ["COLUMNS", "LAYERS_RANGE", "REFERENCES", "REFERENCE_CHOICES", "REFERENCE_DEFAULTS",
+           "SIDE_FRACTION", "compare_flow", "near_bed_table", "summarize"]
 
 REFERENCES = ("rans3d",)
 LAYERS_RANGE = (20, 200)
+CELLS_ACROSS_RANGE = (4, 400)
+REFERENCE_CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
+    "lid": ("lid_3d", ("shallow-water", "solved-depth")),
+    "banks": ("banks_3d", ("no-slip", "slip")),
+    "ks": ("ks_3d", ("manning-strickler", "grain")),
+}
+"""Reference option -> the rans3d ``flow`` key it sets and its allowed values."""
+REFERENCE_DEFAULTS: dict[str, str] = {"lid": "shallow-water", "banks": "no-slip",
+                                      "ks": "manning-strickler"}
 SIDE_FRACTION = 0.35
 """Cross-stream positions: the centreline and this fraction of the width either side."""
 REFERENCE_SOLVER = ("flow.tolerance=1e-5",)
@@ -178,6 +196,8 @@ def _figure(table: pd.DataFrame, apexes: np.ndarray, path: Path) -> None:
 
 
 def compare_flow(run_dir: str | Path, *, reference: str = "rans3d", layers: int = 20,
+                 lid: str = REFERENCE_DEFAULTS["lid"], banks: str = REFERENCE_DEFAULTS["banks"],
+                 ks: str = REFERENCE_DEFAULTS["ks"], cells_across: int | None = None,
                  nprocs: int = 1, progress: ProgressCallback | None = None,
                  reference_overrides: tuple[str, ...] = ()) -> dict[str, Any]:
     """Run (or reuse) the reference flow on RUN's geometry and compare (module docstring).
@@ -186,6 +206,9 @@ def compare_flow(run_dir: str | Path, *, reference: str = "rans3d", layers: int 
         run_dir: A run whose flow stage has finished.
         reference: The reference flow model (:data:`REFERENCES`).
         layers: The reference's layers over the depth (:data:`LAYERS_RANGE`).
+        lid, banks, ks: The reference's lid, banks and bed roughness
+            (:data:`REFERENCE_CHOICES`).
+        cells_across: The reference's cells across; default RUN's.
         nprocs: MPI ranks of the reference's solver.
         progress: Progress callback of the reference's stages.
         reference_overrides: Further ``section.key=value`` overrides of the reference's
@@ -195,7 +218,7 @@ def compare_flow(run_dir: str | Path, *, reference: str = "rans3d", layers: int 
         The summary written to ``RUN/compare-flow/summary.json``.
 
     Raises:
-        CaseError: An unknown reference or a layer count out of range.
+        CaseError: An unknown reference or option value, or a count out of range.
         RunError: RUN has no finished flow, or the reference failed.
     """
     from coupler.stages.flow.sampler import load_sampler
@@ -205,6 +228,14 @@ def compare_flow(run_dir: str | Path, *, reference: str = "rans3d", layers: int 
     lo, hi = LAYERS_RANGE
     if not lo <= layers <= hi:
         raise CaseError("--layers", layers, f"[{lo}, {hi}]")
+    chosen = {"lid": lid, "banks": banks, "ks": ks}
+    for option, value in chosen.items():
+        allowed = REFERENCE_CHOICES[option][1]
+        if value not in allowed:
+            raise CaseError(f"--{option}", value, " | ".join(allowed))
+    if cells_across is not None and not (
+            CELLS_ACROSS_RANGE[0] <= cells_across <= CELLS_ACROSS_RANGE[1]):
+        raise CaseError("--cells-across", cells_across, "[{}, {}]".format(*CELLS_ACROSS_RANGE))
     run_dir = Path(run_dir).resolve()
     run = Run(run_dir)
     if not run.is_run() or run.stage_record("flow") is None:
@@ -213,9 +244,12 @@ def compare_flow(run_dir: str | Path, *, reference: str = "rans3d", layers: int 
     out = run_dir / "compare-flow"
     ref_dir = out / "reference"
     out.mkdir(parents=True, exist_ok=True)
+    across = case.mesh.cells_across if cells_across is None else cells_across
+    settings = tuple(f"flow.{REFERENCE_CHOICES[o][0]}='{v}'" for o, v in chosen.items())
     prepare_variant(run.case_path, ref_dir,
                     (f"flow.model='{reference}'", f"mesh.layers_3d={layers}",
-                     *REFERENCE_SOLVER, *reference_overrides))
+                     f"mesh.cells_across={across}", *settings, *REFERENCE_SOLVER,
+                     *reference_overrides))
     reuse_stages(ref_dir, reuse_pool(run_dir, out))
     # Only the flow: the reference's grains are not asked for.
     pipeline.run(ref_dir, stages=("geometry", "flow"), nprocs=nprocs, progress=progress)
@@ -228,7 +262,7 @@ def compare_flow(run_dir: str | Path, *, reference: str = "rans3d", layers: int 
     apexes = cl.bed_apexes()
     summary = summarize(table, apexes, case.mesh.cell_length_m, cl.curvature(apexes))
     summary.update({
-        "reference": reference, "layers": layers,
+        "reference": reference, "layers": layers, "cells_across": across, **chosen,
         "model": case.flow.model, "secondary_flow": case.flow.secondary_flow,
         "near_bed_profile": case.flow.near_bed_profile,
         "heights_m": list(grain_heights(case)),

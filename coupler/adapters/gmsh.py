@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -117,6 +117,7 @@ def structured_channel_msh(
     cells_across: int,
     layers: int,
     thickness: float,
+    top: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> dict[str, Any]:
     """Mesh a channel planform with hexahedra and write it as ASCII msh 2.2.
 
@@ -127,6 +128,8 @@ def structured_channel_msh(
         cells_across: Cells between the banks.
         layers: Cell layers in z.
         thickness: Height of the mesh (m); the bed is at z = 0, the top at z = thickness.
+        top: Optional top height (m) at node positions ``(N, 2)``: each node column is
+            then stretched from ``thickness`` to it, keeping equal layers.
 
     Returns:
         ``cells`` (hexahedra), ``nodes``, ``faces`` (element count per physical
@@ -156,6 +159,8 @@ def structured_channel_msh(
     with session() as g:
         try:
             faces, cells, nodes = _build(g, right, left, cells_across, layers, thickness)
+            if top is not None:
+                _stretch_to_top(g, thickness, top)
             g.option.setNumber("Mesh.MshFileVersion", 2.2)
             g.option.setNumber("Mesh.Binary", 0)
             g.option.setNumber("Mesh.SaveAll", 0)
@@ -192,6 +197,17 @@ def structured_channel_msh(
         "seconds": seconds,
         "gmsh_version": gmsh_version(),
     }
+
+
+def _stretch_to_top(g: Any, thickness: float, top: Callable[[np.ndarray], np.ndarray]) -> None:
+    tags, coords, _ = g.model.mesh.getNodes()
+    xyz = np.asarray(coords, dtype=float).reshape(-1, 3)
+    height = np.asarray(top(xyz[:, :2]), dtype=float)
+    if height.shape != (len(xyz),) or not np.all(np.isfinite(height)) or height.min() <= 0.0:
+        raise MeshError("top height must be one finite positive value per node")
+    xyz[:, 2] *= height / thickness
+    for tag, p in zip(tags, xyz, strict=True):
+        g.model.mesh.setNode(int(tag), p.tolist(), [])
 
 
 def _build(

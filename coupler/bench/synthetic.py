@@ -215,8 +215,9 @@ def synthetic_field(
         model: ``depth-averaged`` or ``rans3d``; default the case's.
         depth: Mesh thickness; default the uniform-flow depth.
         seed: Shuffle seed.
-        depth_field: ``h(s, n)`` for the ``shallow-water`` model's array ``h``;
-            default the uniform depth.
+        depth_field: ``h(s, n)`` for the ``shallow-water`` model's array ``h``, or the
+            rans3d model's lid height per column (``h_columns``, equal layers in each
+            column); default the uniform depth.
     """
     hyd = uniform_flow(case)
     model = model or case.flow.model
@@ -226,6 +227,10 @@ def synthetic_field(
     ny = case.mesh.cells_across
     nz = case.mesh.layers_3d if model == "rans3d" else 1
     S, N, Z = (a.ravel() for a in structured_centres(cl, nx, ny, nz, h))
+    lid = None
+    if model == "rans3d" and depth_field is not None:
+        lid = np.asarray(depth_field(S[::nz], N[::nz]), dtype=float).reshape(nx, ny)
+        Z = Z * np.repeat(lid.ravel(), nz) / h
     xy = cl.to_xy(S, N)
     C = np.column_stack([xy, Z])
     U = np.asarray(velocity(S, N, Z), dtype=float).reshape(-1, 3)
@@ -245,6 +250,8 @@ def synthetic_field(
     if model == "rans3d":
         out["k"] = np.full(len(S), 1e-4)
         out["nut"] = np.full(len(S), hyd.eddy_viscosity_m2_s)
+        if lid is not None:
+            out["h_columns"] = lid
     return out
 
 

@@ -41,12 +41,16 @@ class ModelKeys:
 # transient has its own (max_simulated_s, steady_tolerance).
 _SIMPLEFOAM = ("max_iterations", "tolerance")
 
+# The shallow-water transient's controls: rans3d reads them too, for the solve that
+# places its lid (``flow.lid_3d = "shallow-water"``).
+_SHALLOW_WATER = ("max_simulated_s", "steady_tolerance", "courant", "tailwater_depth_m")
+
 DEPTH_AVERAGED_KEYS = ModelKeys(flow=_SIMPLEFOAM)
 RANS3D_KEYS = ModelKeys(
-    flow=(*_SIMPLEFOAM, "ks_over_d", "depth_tolerance", "max_depth_iterations"),
+    flow=(*_SIMPLEFOAM, "ks_over_d", "depth_tolerance", "max_depth_iterations", "lid_3d",
+          "banks_3d", "ks_3d", *_SHALLOW_WATER),
     mesh=("layers_3d",))
-SHALLOW_WATER_KEYS = ModelKeys(
-    flow=("max_simulated_s", "steady_tolerance", "courant", "tailwater_depth_m"))
+SHALLOW_WATER_KEYS = ModelKeys(flow=_SHALLOW_WATER)
 
 MODEL_KEYS: dict[str, ModelKeys] = {
     "depth-averaged": DEPTH_AVERAGED_KEYS,

@@ -187,6 +187,16 @@ class Flow:
     ks_over_d: float = _pos(2.0, hi=50.0, doc="rans3d only: Nikuradse roughness / grain size")
     depth_tolerance: float = _num(0.05, 0.001, 0.5, doc="rans3d only")
     max_depth_iterations: int = _num(6, 1, 30, doc="rans3d only")
+    lid_3d: str = _choice(
+        "solved-depth", ("solved-depth", "shallow-water"),
+        doc="rans3d only: rigid lid at the uniform depth solved for the bed slope, or at "
+            "the surface z_bed + h(x, y) of a shallow-water solve of the same case")
+    banks_3d: str = _choice("no-slip", ("no-slip", "slip"),
+                            doc="rans3d only: smooth no-slip walls or frictionless banks")
+    ks_3d: str = _choice(
+        "grain", ("grain", "manning-strickler"),
+        doc="rans3d only: bed Ks = ks_over_d x grain diameter, or from flow.manning_n by "
+            "the Manning-Strickler law Ks = (8.1 sqrt(g) n)^6 (Parker 1991)")
     max_simulated_s: float = _num(
         60.0, 1.0, 3600.0, doc="shallow-water only: simulated time allowed to reach steady state")
     steady_tolerance: float = _num(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from coupler.flowcompare import REFERENCES, compare_flow
+from coupler.flowcompare import REFERENCE_CHOICES, REFERENCE_DEFAULTS, REFERENCES, compare_flow
 from coupler.progress import ProgressCallback
 
 __all__ = ["HELP", "add_args", "run"]
@@ -20,13 +20,22 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         help="the reference flow model (default rans3d)")
     parser.add_argument("--layers", type=int, default=20,
                         help="the reference's layers over the depth (20 to 200, default 20)")
+    for option, (key, allowed) in REFERENCE_CHOICES.items():
+        parser.add_argument(f"--{option}", default=REFERENCE_DEFAULTS[option],
+                            metavar="|".join(allowed),
+                            help=f"the reference's flow.{key} (default "
+                                 f"{REFERENCE_DEFAULTS[option]})")
+    parser.add_argument("--cells-across", type=int, default=None, dest="cells_across",
+                        help="the reference's cells across (default RUN's)")
     parser.add_argument("--np", type=int, default=1, dest="nprocs")
 
 
 def run(args: argparse.Namespace, progress: ProgressCallback) -> int:
     """Run (or reuse) the reference and print the comparison's numbers."""
     summary = compare_flow(args.run, reference=args.reference, layers=args.layers,
-                           nprocs=args.nprocs, progress=progress)
+                           lid=args.lid, banks=args.banks, ks=args.ks,
+                           cells_across=args.cells_across, nprocs=args.nprocs,
+                           progress=progress)
     out = args.run / "compare-flow"
     print(f"near-bed deviation, RUN's {summary['secondary_flow']} closure against "
           f"{summary['reference']}: rms {summary['deviation_rms_deg']:.3g} deg; "

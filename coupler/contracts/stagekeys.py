@@ -16,6 +16,7 @@ from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
 from coupler.case.config import Case, case_to_dict, centerline_digest, file_digest, unused_keys
+from coupler.case.flow_keys import SHALLOW_WATER_KEYS
 from coupler.resources import templates_dir
 
 __all__ = [
@@ -46,7 +47,10 @@ def _no_templates(case: Case) -> tuple[str, ...]:
 
 
 def _flow_templates(case: Case) -> tuple[str, ...]:
-    return ("openfoam/common", f"openfoam/{case.flow.model}")
+    # rans3d under a shallow-water lid runs that model first (coupler.stages.flow.rans3d.lid).
+    lid = (("openfoam/shallow-water",)
+           if case.flow.model == "rans3d" and case.flow.lid_3d == "shallow-water" else ())
+    return ("openfoam/common", f"openfoam/{case.flow.model}", *lid)
 
 
 def _dem_templates(case: Case) -> tuple[str, ...]:
@@ -77,7 +81,10 @@ _PARTICLE_FLOW_KEYS = ("drag_coefficient", "shape_factor_a2", "critical_shields"
                        "secondary_flow", "near_bed_profile")
 # Keys added after runs were made, left out of the cache keys while they hold the value
 # that reproduces the older code's results, so that those runs stay done.
-_NEW_KEY_DEFAULTS: dict[str, dict[str, Any]] = {"flow": {"near_bed_profile": "eq9"},
+_NEW_KEY_DEFAULTS: dict[str, dict[str, Any]] = {"flow": {"near_bed_profile": "eq9",
+                                                          "lid_3d": "solved-depth",
+                                                          "banks_3d": "no-slip",
+                                                          "ks_3d": "grain"},
                                                  "mesh": {"wall_max_spacing_m": 0.02},
                                                  "dem": {"restitution": "dry", "lift": "none",
                                                          "bed_roughness": "flat",
@@ -117,6 +124,14 @@ def stage_inputs(case: Case, stage: str) -> dict[str, dict[str, Any]]:
                                        ("track_stride", 0, "track_interval_s")):
             if out["dem"].get(switch, off) == off:
                 out["dem"].pop(dependent, None)
+    if "flow" in out and case.flow.model == "rans3d":
+        # rans3d reads the shallow-water controls only to place its lid there, and
+        # ks_over_d only for the grain roughness: runs made before stay done.
+        if case.flow.lid_3d == "solved-depth":
+            for k in SHALLOW_WATER_KEYS.flow:
+                out["flow"].pop(k, None)
+        if case.flow.ks_3d != "grain":
+            out["flow"].pop("ks_over_d", None)
     if "dem" in out and "initial_state_file" in out["dem"]:
         # As the centerline file: its content counts, not where it lies.
         out["dem"]["initial_state_sha256"] = file_digest(out["dem"].pop("initial_state_file"))

@@ -48,6 +48,7 @@ import json
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -213,7 +214,8 @@ def wall_grid(case: Case, centerline: Centerline) -> PlanformGrid:
 
 
 def write_flow_msh(
-    case: Case, centerline: Centerline, path: str | Path, *, thickness_m: float, layers: int = 1
+    case: Case, centerline: Centerline, path: str | Path, *, thickness_m: float, layers: int = 1,
+    top: Callable[[FloatArray], FloatArray] | None = None,
 ) -> dict[str, Any]:
     """Write a flat structured hexahedral flow mesh (bed z = 0, top z = thickness).
 
@@ -223,6 +225,8 @@ def write_flow_msh(
         path: Output ``.msh`` file (ASCII msh 2.2).
         thickness_m: Mesh height, usually the flow depth (m).
         layers: Cell layers in z (1 for the depth-averaged model).
+        top: Optional top height (m) at node positions ``(N, 2)`` (a lid that is not
+            flat); ``thickness_m`` is then only the height the columns are built at.
 
     Returns:
         ``path``, ``cells``, ``cells_along``, ``cells_across``, ``layers``,
@@ -235,7 +239,7 @@ def write_flow_msh(
     grid = planform_grid(case, centerline)
     res = gmsh_adapter.structured_channel_msh(
         grid.xy[:, 0], grid.xy[:, -1], path,
-        cells_across=grid.cells_across, layers=layers, thickness=thickness_m,
+        cells_across=grid.cells_across, layers=layers, thickness=thickness_m, top=top,
     )
     return {
         "path": str(path),

@@ -57,14 +57,16 @@ def test_model_keys_are_fields_of_the_schema() -> None:
     names = {"flow": {f.name for f in fields(Flow)}, "mesh": {f.name for f in fields(Mesh)}}
     for keys in MODEL_KEYS.values():
         assert set(keys.flow) <= names["flow"] and set(keys.mesh) <= names["mesh"]
-    assert model_of_key("flow", "courant") == ("shallow-water",)
+    # rans3d reads the shallow-water controls for the solve that places its lid.
+    assert model_of_key("flow", "courant") == ("rans3d", "shallow-water")
+    assert model_of_key("flow", "lid_3d") == ("rans3d",)
     assert model_of_key("flow", "tolerance") == ("depth-averaged", "rans3d")
     assert model_of_key("flow", "kappa") == ()
 
 
 def test_a_key_of_another_model_is_refused_naming_its_model() -> None:
-    with pytest.raises(CaseError, match=r"flow\.courant = 1\.0: a key of the shallow-water "
-                                        r"flow model, not of depth-averaged") as err:
+    with pytest.raises(CaseError, match=r"flow\.courant = 1\.0: a key of the rans3d and "
+                                        r"shallow-water flow model, not of depth-averaged") as err:
         case_from_dict({"flow": {"courant": 1.0}})
     assert "\n" not in str(err.value)
     with pytest.raises(CaseError, match=r"mesh\.layers_3d = 12: a key of the rans3d"):
@@ -85,11 +87,12 @@ def test_switching_the_model_with_set_drops_the_old_models_keys() -> None:
     base = load_case(SMOKE_SW)
     assert base.flow.courant == 1.0
     rans = load_case(SMOKE_SW, ["flow.model=rans3d"])
-    assert rans.flow.model == "rans3d" and rans.flow.courant == Flow.courant
+    # rans3d shares the shallow-water controls (for the solve of its lid): they stay
+    assert rans.flow.model == "rans3d" and rans.flow.courant == 1.0
     assert rans.mesh.layers_3d == 10
     assert load_case(SMOKE_SW, ["flow.model=rans3d", "mesh.layers_3d=12"]).mesh.layers_3d == 12
     with pytest.raises(CaseError, match="shallow-water"):
-        load_case(SMOKE_SW, ["flow.model=rans3d", "flow.courant=0.7"])
+        load_case(SMOKE_SW, ["flow.model=depth-averaged", "flow.courant=0.7"])
     # and back: the shallow-water keys take their defaults, or what --set gives
     da = load_case(SMOKE_SW, ["flow.model=depth-averaged"])
     assert load_case(SMOKE_SW, ["flow.model=shallow-water"]) == base

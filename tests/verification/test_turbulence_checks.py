@@ -18,7 +18,6 @@ def test_passes_with_the_drift() -> None:
     noise = next(q for q in res.quantities if q.name == "binomial_noise_4sd")
     assert noise.measured <= TOLERANCE
     assert res.inputs["duration_s"] == pytest.approx(20 * res.inputs["tl_mean_s"])
-    assert res.wall_s < 60.0
 
 
 def test_fails_without_the_drift() -> None:

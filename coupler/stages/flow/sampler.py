@@ -326,6 +326,8 @@ class FlowSampler:
         self.dz = self.depth / self.nz
         if not (self.depth > 0 and self.cf > 0 and self.kappa > 0):
             raise FlowError("field.npz: depth_m, cf and kappa must be positive")
+        if self.model == "rans3d" and "h_columns" in arrays:
+            self._h = self._lid_columns(arrays)
         order = self._sort_cells(np.asarray(arrays["C"], dtype=float))
         U = np.asarray(arrays["U"], dtype=float)
         p = np.asarray(arrays["p"], dtype=float)
@@ -358,10 +360,21 @@ class FlowSampler:
         # The wall laws are the 3-D model's only; the 2-D models keep eq 9 untouched.
         self.ks = ks if self.model == "rans3d" else None
         self.nu = nu if self.model == "rans3d" else None
-        if self.ks is not None and not 0.5 * self.dz > self.ks / NIKURADSE_KS_OVER_Z0:
+        z1 = 0.5 * (self.dz if self._h is None else float(self._h.min()) / self.nz)
+        if self.ks is not None and not z1 > self.ks / NIKURADSE_KS_OVER_Z0:
             raise FlowError(
-                f"field.npz: first layer centre {0.5 * self.dz:.4g} m is below "
+                f"field.npz: first layer centre {z1:.4g} m is below "
                 f"z0 = ks/30 = {self.ks / NIKURADSE_KS_OVER_Z0:.4g} m: no rough log law there")
+
+    def _lid_columns(self, arrays: dict[str, Any]) -> FloatArray | None:
+        """rans3d's lid height per column, flattened; ``None`` for a flat lid."""
+        h = np.asarray(arrays["h_columns"], dtype=float)
+        if h.shape != (self.nx, self.ny) or not (np.all(np.isfinite(h)) and h.min() > 0.0):
+            raise FlowError(f"field.npz: h_columns {h.shape} is not one positive lid height "
+                            f"per column of the {self.nx} x {self.ny} grid")
+        if float(h.max() - h.min()) <= 1e-12 * float(h.max()):
+            return None
+        return np.ascontiguousarray(h.ravel())
 
     def _local_depth(self, arrays: dict[str, Any], order: NDArray[np.intp]) -> FloatArray:
         """The sorted depth field; a dry cell is refused with its (s, n)."""
@@ -418,9 +431,14 @@ class FlowSampler:
         s, n = self.inverse.to_sn(C[:, :2])
         fs = s / self.ds
         fn = (n + 0.5 * self.width) / self.dn
-        fz = C[:, 2] / self.dz
         i = np.floor(fs).astype(np.intp)
         j = np.floor(fn).astype(np.intp)
+        if self._h is None:
+            fz = C[:, 2] / self.dz
+        else:
+            # Equal layers in every column: the sigma coordinate of the lid's height.
+            col = np.clip(i, 0, self.nx - 1) * self.ny + np.clip(j, 0, self.ny - 1)
+            fz = C[:, 2] * self.nz / self._h[col]
         k = np.floor(fz).astype(np.intp)
         inside = ((i >= 0) & (i < self.nx) & (j >= 0) & (j < self.ny) & (k >= 0) & (k < self.nz))
         if not np.all(inside):
@@ -601,12 +619,13 @@ class FlowSampler:
         return out
 
     def _trilinear(self, fields: list[FloatArray], s: FloatArray, n: FloatArray,
-                   zeta: FloatArray) -> list[FloatArray]:
+                   zeta: FloatArray, top: FloatArray | None = None) -> list[FloatArray]:
         nz = self.nz
         nyz = self.ny * nz
         i, ts = _lerp_index(s * (1.0 / self.ds) - 0.5, self.nx)
         j, tn = _lerp_index((n + 0.5 * self.width) * (1.0 / self.dn) - 0.5, self.ny)
-        k, tz = _lerp_index(zeta * (1.0 / self.dz) - 0.5, nz)
+        fz = zeta * (1.0 / self.dz) if top is None else zeta * nz / top
+        k, tz = _lerp_index(fz - 0.5, nz)
         base = i * nyz + j * nz + k
         out = []
         for f in fields:
@@ -623,19 +642,22 @@ class FlowSampler:
         return out
 
     def _wall_factor(self, ux: FloatArray, uy: FloatArray, uz: FloatArray, n: FloatArray,
-                     zeta: FloatArray, ct: FloatArray, st: FloatArray) -> FloatArray:
+                     zeta: FloatArray, ct: FloatArray, st: FloatArray,
+                     top: FloatArray | None = None) -> FloatArray:
         """rans3d's wall-law factor ``u(y)/u(y1)`` below the first cell centres.
 
         ``ux, uy, uz`` are the interpolated values, clamped (so equal to the first
         centre's) in the wall half-cells.  1 above the first centres; the product of
-        the bed's and the bank's factor in a corner.
+        the bed's and the bank's factor in a corner.  ``top``: the lid height at the
+        points when it is not flat.
         """
         fac = np.ones_like(zeta)
         if self.ks is not None:
-            z1 = 0.5 * self.dz
+            z1: Any = 0.5 * self.dz if top is None else 0.5 * top / self.nz
             low = zeta < z1
             if np.any(low):
-                fac[low] = rough_wall_factor(np.maximum(zeta[low], 0.0), z1, self.ks)
+                z1_low = z1 if top is None else z1[low]
+                fac[low] = rough_wall_factor(np.maximum(zeta[low], 0.0), z1_low, self.ks)
         if self.nu is not None:
             y1 = 0.5 * self.dn
             y = 0.5 * self.width - np.abs(n)
@@ -661,9 +683,10 @@ class FlowSampler:
     def _velocity_chunk(self, s: FloatArray, n: FloatArray, zeta: FloatArray,
                         ct: FloatArray, st: FloatArray, depth_averaged: bool) -> FloatArray:
         if self._fields3 is not None and not depth_averaged:
-            ux, uy, uz = self._trilinear(self._fields3, s, n, zeta)
+            top = None if self._h is None else self._bilinear([self._h], s, n)[0]
+            ux, uy, uz = self._trilinear(self._fields3, s, n, zeta, top)
             if self.ks is not None or self.nu is not None:
-                fac = self._wall_factor(ux, uy, uz, n, zeta, ct, st)
+                fac = self._wall_factor(ux, uy, uz, n, zeta, ct, st, top)
                 ux *= fac
                 uy *= fac
                 uz *= fac
@@ -738,8 +761,12 @@ def load_sampler(case: Case, flow_dir: str | Path, *, profile: bool = True,
         secondary = mode != "none"
     if closure is None:
         closure = mode if mode != "none" else "zero-flux"
+    # The field states the roughness and banks its wall functions had; older fields
+    # (no-slip banks, grain roughness) do not.
+    ks = (float(arrays["ks_m"]) if "ks_m" in arrays
+          else case.flow.ks_over_d * case.grain.diameter_m)
+    slip_banks = "banks" in arrays and str(arrays["banks"]) == "slip"
     return FlowSampler(cl, arrays, gravity=case.flow.gravity_m_s2, profile=profile,
                        secondary=secondary, closure=closure,
-                       near_bed_profile=case.flow.near_bed_profile,
-                       ks=case.flow.ks_over_d * case.grain.diameter_m,
-                       nu=case.water.kinematic_viscosity_m2_s)
+                       near_bed_profile=case.flow.near_bed_profile, ks=ks,
+                       nu=None if slip_banks else case.water.kinematic_viscosity_m2_s)

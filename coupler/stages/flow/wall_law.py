@@ -66,20 +66,22 @@ def rough_log_velocity(z: ArrayLike, ustar: ArrayLike, ks: float, kappa: float) 
     return np.asarray(ustar, dtype=float) / kappa * np.log(arg)
 
 
-def rough_wall_factor(z: ArrayLike, z1: float, ks: float) -> FloatArray:
+def rough_wall_factor(z: ArrayLike, z1: ArrayLike, ks: float) -> FloatArray:
     """``u(z) / u(z1)`` of the rough log law, for ``z <= z1``; 1 at and above ``z1``.
 
     Args:
         z: Distance from the wall (m).
-        z1: Distance of the first cell centre (m), above ``z0 = ks/30``.
+        z1: Distance of the first cell centre (m), above ``z0 = ks/30``: one value,
+            or one per ``z`` (a lid that is not flat).
         ks: Nikuradse roughness (m).
 
     Raises:
         ValueError: If ``z1 <= ks/30`` (the law gives no positive velocity there).
     """
-    top = math.log(NIKURADSE_KS_OVER_Z0 * z1 / ks)
-    if not top > 0.0:
-        raise ValueError(f"first cell centre {z1:g} m is below z0 = ks/30 = "
+    z1 = np.asarray(z1, dtype=float)
+    top = np.log(NIKURADSE_KS_OVER_Z0 * z1 / ks)
+    if not np.all(top > 0.0):
+        raise ValueError(f"first cell centre {float(np.min(z1)):g} m is below z0 = ks/30 = "
                          f"{ks / NIKURADSE_KS_OVER_Z0:g} m")
     z = np.minimum(np.asarray(z, dtype=float), z1)
     return np.log(np.maximum(NIKURADSE_KS_OVER_Z0 * z / ks, 1.0)) / top

@@ -4,9 +4,17 @@ The case comes from ``templates/openfoam/rans3d/``: a flat mesh of ``mesh.layers
 layers between the bed (z = 0) and a rigid lid (z = h), SIMPLEC with relaxation
 U 0.7 and k/omega 0.5, ``linearUpwind`` for U and ``upwind`` for k and omega
 (``../shared/reference/SOLVER-NOTES.md``). The lid is ``slip``; the bed is a
-rough wall (``nutkRoughWallFunction``, Ks = ``flow.ks_over_d`` x grain diameter);
-the banks are smooth no-slip walls (``nutkWallFunction``); the inlet carries the
-discharge with 5 % turbulence intensity; the outlet holds p = 0.
+rough wall (``nutkRoughWallFunction``, Ks from :func:`bed_ks`: ``flow.ks_over_d`` x
+grain diameter, or the Manning-Strickler Ks of ``flow.manning_n``); the banks are
+smooth no-slip walls (``nutkWallFunction``) or, with ``flow.banks_3d = "slip"``,
+frictionless; the inlet carries the discharge with 5 % turbulence intensity; the
+outlet holds p = 0.
+
+With ``flow.lid_3d = "shallow-water"`` the lid is not flat and not solved for: it
+follows the depth of a shallow-water solve of the same case
+(:mod:`~coupler.stages.flow.rans3d.lid`), and one solve under it is the stage; the
+head slope under the lid is then a diagnostic of how well the two models' friction
+agrees.
 
 Unlike the depth-averaged model, the friction is not an input: the banks and the
 bed produce it. The depth is therefore solved for. For a trial depth h the
@@ -45,16 +53,21 @@ from coupler.contracts.field import write_field
 from coupler.contracts.rundir import summary_path, write_text
 from coupler.errors import FlowError, MeshError
 from coupler.progress import Progress, ProgressCallback
+from coupler.stages.flow.rans3d.lid import LID_DIR, Lid, solve_lid
 
 __all__ = [
+    "BANK_BCS",
     "CS_ROUGHNESS",
+    "MANNING_STRICKLER_ALPHA",
     "PATCH_TYPES_3D",
     "TEMPLATE",
     "DepthSolution",
     "Grid3D",
+    "bed_ks",
     "bed_shear_velocity",
     "next_depth",
     "patch_face_count",
+    "patch_types_3d",
     "prepare_mesh",
     "read_patch_vectors",
     "run_rans3d",
@@ -75,6 +88,18 @@ PATCH_TYPES_3D: dict[str, str] = {
     "bed": "wall", "leftBank": "wall", "rightBank": "wall",
     "top": "patch", "inlet": "patch", "outlet": "patch",
 }
+# flow.banks_3d -> the banks' boundary conditions. Slip banks are plain patches, so the
+# wall distance of the SST blending and the wall functions see the bed alone.
+BANK_BCS: dict[str, dict[str, str]] = {
+    "no-slip": {"bank_u": "noSlip", "bank_nut": "nutkWallFunction",
+                "bank_k": "kqRWallFunction", "bank_omega": "omegaWallFunction"},
+    "slip": {"bank_u": "slip", "bank_nut": "calculated", "bank_k": "zeroGradient",
+             "bank_omega": "zeroGradient"},
+}
+# Manning-Strickler, U / u* = ALPHA (h / Ks)^(1/6) with ALPHA = 8.1 (Parker 1991,
+# J. Hydraul. Eng. 117(2), 131-149), against Manning's U / u* = h^(1/6) / (n sqrt(g)):
+# Ks = (ALPHA sqrt(g) n)^6.
+MANNING_STRICKLER_ALPHA = 8.1
 # OpenFOAM's rough wall law is u+ = ln(E y+ / (1 + Cs Ks+)) / kappa with E = 9.8.
 # In the fully rough limit it equals Nikuradse's ln(30 z / Ks) / kappa only for
 # Cs = E / 30; with the often quoted Cs = 0.5 the near-bed velocity comes out
@@ -121,8 +146,16 @@ class Grid3D:
 
 
 def structured_grid_3d(case: Case, C: NDArray[np.float64], depth_m: float,
-                       centerline: Centerline) -> Grid3D:
+                       centerline: Centerline,
+                       column_depth: NDArray[np.float64] | None = None) -> Grid3D:
     """Sort 3-D cell centres onto the (s, n, z) grid of the structured channel mesh.
+
+    Args:
+        case: The case.
+        C: (Nc, 3) cell centres.
+        depth_m: Lid height of a flat lid.
+        centerline: The case's centerline.
+        column_depth: (nx, ny) lid height per column, for a lid that is not flat.
 
     Raises:
         FlowError: The cells do not form the expected structured grid.
@@ -136,7 +169,13 @@ def structured_grid_3d(case: Case, C: NDArray[np.float64], depth_m: float,
     s, n = centerline.to_sn(C[:, :2])
     i = np.floor(s / centerline.length * nx).astype(np.int64)
     j = np.floor((n / centerline.width + 0.5) * ny).astype(np.int64)
-    k = np.floor(C[:, 2] / depth_m * nz).astype(np.int64)
+    ok = (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
+    if column_depth is None:
+        top = np.full(C.shape[0], depth_m)
+    else:
+        top = np.full(C.shape[0], depth_m)
+        top[ok] = column_depth[i[ok], j[ok]]
+    k = np.floor(C[:, 2] / top * nz).astype(np.int64)
     ok = (i >= 0) & (i < nx) & (j >= 0) & (j < ny) & (k >= 0) & (k < nz)
     index = np.full((nx, ny, nz), -1, dtype=np.int64)
     if ok.all():
@@ -222,6 +261,8 @@ class DepthSolution:
         grid: Cells on the structured grid.
         bed_centres: (Nb, 3) bed face centres; bed_tau: (Nb, 3) kinematic bed shear stress.
         result: The simpleFoam run.
+        column_depth: (nx, ny) lid height of each column (default all ``depth_m``: a
+            flat lid).
     """
 
     case_dir: Path
@@ -235,6 +276,38 @@ class DepthSolution:
     bed_centres: NDArray[np.float64]
     bed_tau: NDArray[np.float64]
     result: openfoam.RunResult
+    column_depth: NDArray[np.float64] = None  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        if self.column_depth is None:
+            nx, ny, _ = self.grid.shape
+            object.__setattr__(self, "column_depth", np.full((nx, ny), self.depth_m))
+
+
+def bed_ks(case: Case) -> float:
+    """The bed's Nikuradse roughness Ks (m) that the rough wall function is given.
+
+    ``flow.ks_3d = "grain"``: ``flow.ks_over_d`` grain diameters. ``"manning-strickler"``:
+    the Ks whose Manning-Strickler friction equals the 2-D models' Manning n
+    (:data:`MANNING_STRICKLER_ALPHA`); a case that gives ``flow.cf`` instead takes the n
+    of that Cf at the uniform-flow depth.
+    """
+    fl = case.flow
+    if fl.ks_3d == "grain":
+        return float(fl.ks_over_d * case.grain.diameter_m)
+    n = fl.manning_n
+    if n is None:
+        h = uniform_flow(case).depth_m
+        n = math.sqrt(fl.cf or 0.0) * h ** (1.0 / 6.0) / math.sqrt(fl.gravity_m_s2)
+    return float((MANNING_STRICKLER_ALPHA * math.sqrt(fl.gravity_m_s2) * n) ** 6)
+
+
+def patch_types_3d(case: Case) -> dict[str, str]:
+    """The 3-D mesh's patch types: banks are walls unless ``flow.banks_3d = "slip"``."""
+    types = dict(PATCH_TYPES_3D)
+    if case.flow.banks_3d == "slip":
+        types["leftBank"] = types["rightBank"] = "patch"
+    return types
 
 
 def template_values(case: Case, depth_m: float, end_time: int) -> dict[str, object]:
@@ -258,7 +331,7 @@ def template_values(case: Case, depth_m: float, end_time: int) -> dict[str, obje
         "intensity": float(TURBULENT_INTENSITY),
         "omega_init": float(math.sqrt(k0) / (C_MU**0.25 * lm)),
         "mixing_length": float(lm),
-        "ks": float(fl.ks_over_d * case.grain.diameter_m),
+        "ks": bed_ks(case),
         "cs": float(CS_ROUGHNESS),
         "kappa": float(fl.kappa),
         "nu": float(case.water.kinematic_viscosity_m2_s),
@@ -266,15 +339,17 @@ def template_values(case: Case, depth_m: float, end_time: int) -> dict[str, obje
         "tol_p": tol,
         "tol_u": tol,
         "tol_turb": tol,
+        **BANK_BCS[fl.banks_3d],
     }
 
 
 def prepare_mesh(case: Case, centerline: Centerline, mesh_dir: Path,
-                 geometry_dir: Path | None = None) -> float:
+                 geometry_dir: Path | None = None, lid: Lid | None = None) -> float:
     """Convert the 3-D flow mesh into ``mesh_dir/constant/polyMesh``.
 
     Uses ``geometry_dir/flow3d.msh`` when it exists, else writes one at the
-    uniform-flow depth with ``mesh.layers_3d`` layers.
+    uniform-flow depth with ``mesh.layers_3d`` layers. With a ``lid``, writes one whose
+    top follows the lid (and returns its mean height).
 
     Returns:
         The mesh thickness (m).
@@ -288,18 +363,28 @@ def prepare_mesh(case: Case, centerline: Centerline, mesh_dir: Path,
     if mesh_dir.exists():
         shutil.rmtree(mesh_dir)
     mesh_dir.mkdir(parents=True)
-    depth = uniform_flow(case).depth_m
+    depth = uniform_flow(case).depth_m if lid is None else lid.mean_depth
     msh = Path(geometry_dir) / "flow3d.msh" if geometry_dir is not None else None
-    if msh is None or not msh.is_file():
+    if lid is not None:
+        msh = mesh_dir / "flow3d.msh"
+
+        def top(xy: NDArray[np.float64]) -> NDArray[np.float64]:
+            return lid.at_sn(*centerline.to_sn(xy))
+
+        meshing.write_flow_msh(case, centerline, msh, thickness_m=depth,
+                               layers=case.mesh.layers_3d, top=top)
+    elif msh is None or not msh.is_file():
         msh = mesh_dir / "flow3d.msh"
         meshing.write_flow_msh(case, centerline, msh, thickness_m=depth,
                                layers=case.mesh.layers_3d)
     openfoam.render_templates(TEMPLATE, mesh_dir, template_values(case, depth, 1))
-    openfoam.gmsh_to_foam(msh, mesh_dir, patch_types=PATCH_TYPES_3D)
+    openfoam.gmsh_to_foam(msh, mesh_dir, patch_types=patch_types_3d(case))
     check = openfoam.check_mesh(mesh_dir)
     if not check.ok or check.bounds is None:
         raise MeshError(f"checkMesh reports a bad 3-D mesh in {mesh_dir}",
                         log_path=str(check.log))
+    if lid is not None:
+        return depth
     thickness = float(check.bounds[1][2] - check.bounds[0][2])
     # checkMesh prints 6 digits: a mesh made at the uniform-flow depth is taken
     # at that depth exactly, so no trial rescales it by rounding noise.
@@ -318,6 +403,7 @@ def solve_at_depth(
     progress: ProgressCallback | None = None,
     max_iterations: int | None = None,
     initial_from: Path | None = None,
+    lid: Lid | None = None,
 ) -> DepthSolution:
     """Solve the 3-D flow with the lid at ``depth_m`` on the mesh of ``mesh_dir``.
 
@@ -334,6 +420,8 @@ def solve_at_depth(
         initial_from: A solved case on the same mesh (any depth) whose latest
             U, p, k, omega and nut start this solve; the cells correspond one to
             one because every trial scales the same mesh.
+        lid: The lid the mesh of ``mesh_dir`` was built under (``depth_m`` is then its
+            mean height and ``mesh_thickness_m`` the same).
 
     Raises:
         FlowError: The solver failed, did not converge, or the field fails the
@@ -369,9 +457,11 @@ def solve_at_depth(
     if not all(np.isfinite(a).all() for a in (U, p, k, nut, bed_tau)):
         raise FlowError(f"non-finite values in the converged field of {case_dir}",
                         log_path=str(result.log_path))
-    grid = structured_grid_3d(case, C, depth_m, centerline)
+    columns = lid.mesh_columns(case, centerline) if lid is not None else None
+    grid = structured_grid_3d(case, C, depth_m, centerline, columns)
     sol = DepthSolution(case_dir=case_dir, depth_m=depth_m, C=C, U=U, p=p, k=k, nut=nut,
-                        grid=grid, bed_centres=bed_centres, bed_tau=bed_tau, result=result)
+                        grid=grid, bed_centres=bed_centres, bed_tau=bed_tau, result=result,
+                        column_depth=columns)
     mean_u = case.flow.discharge_m3_s / (case.channel.width_m * depth_m)
     speed = float(np.linalg.norm(U, axis=1).max())
     if speed > SPEED_GUARD * mean_u:
@@ -402,8 +492,8 @@ def section_discharges_3d(case: Case, sol: DepthSolution, centerline: Centerline
     idx = sol.grid.index[rows]
     t = centerline.tangent(sol.grid.s[idx])
     un = sol.U[idx, 0] * t[..., 0] + sol.U[idx, 1] * t[..., 1]
-    area = centerline.width / ny * sol.depth_m / nz
-    return sol.grid.s[idx].mean(axis=(1, 2)), area * un.sum(axis=(1, 2))
+    area = centerline.width / ny * sol.column_depth[rows] / nz
+    return sol.grid.s[idx].mean(axis=(1, 2)), (area * un.sum(axis=2)).sum(axis=1)
 
 
 def slope_window(case: Case, centerline: Centerline) -> tuple[float, float]:
@@ -422,10 +512,13 @@ def slope_window(case: Case, centerline: Centerline) -> tuple[float, float]:
 
 def surface_slope_3d(case: Case, sol: DepthSolution, centerline: Centerline,
                      window: tuple[float, float] | None = None) -> float:
-    """Mean water-surface slope ``-dH/ds`` under the lid, ``H = p / g``.
+    """Mean water-surface slope ``-dH/ds`` under the lid, ``H = p / g - h_lid``.
 
     Least-squares line through H of the top-layer cells in the centre half of
     the channel (``|n| <= W/4``) over ``window`` (default :func:`slope_window`).
+    The lid height enters because a lid at the true free surface has a uniform
+    head ``p / g - h_lid + S s`` (the flat mesh takes the bed slope into p); it is
+    constant under a flat lid.
 
     Raises:
         FlowError: Too few cells in the window.
@@ -437,7 +530,8 @@ def surface_slope_3d(case: Case, sol: DepthSolution, centerline: Centerline,
     if m.sum() < 3:
         raise FlowError(f"too few lid cells ({int(m.sum())}) in s = [{lo:g}, {hi:g}] to "
                         "fit the surface slope")
-    H = sol.p[top][m] / case.flow.gravity_m_s2
+    lid = sol.column_depth.ravel()
+    H = sol.p[top][m] / case.flow.gravity_m_s2 - lid[m]
     return float(-np.polyfit(s[m], H, 1)[0])
 
 
@@ -522,15 +616,21 @@ def run_rans3d(case: Case, geometry_dir: Path, out_dir: Path, *, nprocs: int = 1
     hyd = uniform_flow(case)
     window = slope_window(case, cl)
     mesh_dir = out_dir / "mesh"
-    thickness = prepare_mesh(case, cl, mesh_dir, geometry_dir)
+    lid: Lid | None = None
+    if fl.lid_3d == "shallow-water":
+        _report(progress, 0, 1, "shallow-water solve for the lid", {})
+        lid = solve_lid(case, cl, geometry_dir, out_dir / LID_DIR, nprocs=nprocs,
+                        progress=progress)
+    thickness = prepare_mesh(case, cl, mesh_dir, geometry_dir, lid=lid)
     iter_root = out_dir / "iterations"
     if iter_root.exists():
         shutil.rmtree(iter_root)
-    total = int(fl.max_depth_iterations)
+    # A lid at a computed surface is not moved: one solve, its head slope a diagnostic.
+    total = 1 if lid is not None else int(fl.max_depth_iterations)
     history: list[tuple[float, float]] = []
     records: list[dict[str, Any]] = []
     best: tuple[float, int, DepthSolution] | None = None
-    depth = hyd.depth_m
+    depth = hyd.depth_m if lid is None else thickness
     clamped = False
     for it in range(total):
         _report(progress, it, total, f"depth iteration {it + 1}: h = {depth:.5g} m",
@@ -538,7 +638,7 @@ def run_rans3d(case: Case, geometry_dir: Path, out_dir: Path, *, nprocs: int = 1
         t_it = time.monotonic()
         sol = solve_at_depth(case, cl, mesh_dir, thickness, iter_root / f"{it:02d}", depth,
                              nprocs=nprocs, progress=progress,
-                             initial_from=None if best is None else best[2].case_dir)
+                             initial_from=None if best is None else best[2].case_dir, lid=lid)
         slope = surface_slope_3d(case, sol, cl, window)
         err = slope / ch.slope - 1.0
         records.append({
@@ -577,7 +677,10 @@ def run_rans3d(case: Case, geometry_dir: Path, out_dir: Path, *, nprocs: int = 1
     shutil.move(str(sol.case_dir), str(final_dir))
     sol = dataclasses.replace(sol, case_dir=final_dir)
     met = err_abs <= fl.depth_tolerance
-    if not met:
+    if not met and lid is not None:
+        log.info("rans3d under the shallow-water lid: head slope %.4g x the bed slope",
+                 records[best_it]["slope_ratio"])
+    elif not met:
         log.warning("rans3d depth iteration missed the tolerance: surface slope off by "
                     "%.2f %% (tolerance %.2f %%)", 100 * err_abs, 100 * fl.depth_tolerance)
     summary = summarize(case, sol, cl, window, records, best_it, met)
@@ -588,6 +691,8 @@ def run_rans3d(case: Case, geometry_dir: Path, out_dir: Path, *, nprocs: int = 1
         "C": sol.C, "U": sol.U, "p": sol.p, "k": sol.k, "nut": sol.nut, "model": MODEL,
         "depth_m": sol.depth_m, "cf": summary["cf"], "ustar_m_s": summary["shear_velocity_m_s"],
         "kappa": fl.kappa, "nx_along": nx, "ny_across": ny, "nz_layers": nz,
+        # What the sampler's wall laws and sigma layers must follow.
+        "h_columns": sol.column_depth, "ks_m": bed_ks(case), "banks": fl.banks_3d,
     })
     openfoam.write_vtu(sol.case_dir, out_dir / "field.vtu",
               {"U": sol.U, "p": sol.p, "H": sol.p / fl.gravity_m_s2, "k": sol.k,
@@ -636,8 +741,13 @@ def summarize(case: Case, sol: DepthSolution, centerline: Centerline,
         "final_iteration": best_it + 1,
         "slope_window_m": list(window),
         "uniform_flow": uniform_flow(case).as_dict(),
-        "ks_m": fl.ks_over_d * case.grain.diameter_m,
+        "ks_m": bed_ks(case),
+        "ks_3d": fl.ks_3d,
         "roughness_cs": CS_ROUGHNESS,
+        "banks_3d": fl.banks_3d,
+        "lid_3d": fl.lid_3d,
+        "lid_depth_min_m": float(sol.column_depth.min()),
+        "lid_depth_max_m": float(sol.column_depth.max()),
         "cells": int(sol.C.shape[0]),
         "nx_along": nx,
         "ny_across": ny,
