@@ -29,8 +29,9 @@ The reference's set-up (:data:`REFERENCE_DEFAULTS`, each an option):
 * ``banks``: ``no-slip`` smooth walls or ``slip`` (``flow.banks_3d``);
 * ``ks``: ``manning-strickler``, the bed roughness of RUN's Manning n, or ``grain``,
   ``flow.ks_over_d`` grain diameters (``flow.ks_3d``);
-* ``cells_across``: RUN's by default; more resolve the secondary cells better (measured
-  in docs/BENCHMARKS.md).
+* ``cells_across``: RUN's, at least :data:`MIN_CELLS_ACROSS`: on the default meander the
+  bed deviation at the apexes moves by 12 degrees from 10 to 20 cells across and by 2
+  from 20 to 40 (docs/BENCHMARKS.md).
 
 Not done (issue 22): its layers are uniform, not graded towards the bed and banks.
 """
@@ -53,12 +54,15 @@ from coupler.errors import CaseError, RunError
 from coupler.progress import ProgressCallback
 from coupler.variants import prepare_variant, reuse_pool, reuse_stages
 
-__all__ = ["COLUMNS", "LAYERS_RANGE", "REFERENCES", "REFERENCE_CHOICES", "REFERENCE_DEFAULTS",
-           "SIDE_FRACTION", "compare_flow", "near_bed_table", "summarize"]
+__all__ = ["COLUMNS", "LAYERS_RANGE", "MIN_CELLS_ACROSS", "REFERENCES", "REFERENCE_CHOICES",
+           "REFERENCE_DEFAULTS", "SIDE_FRACTION", "compare_flow", "near_bed_table",
+           "summarize"]
 
 REFERENCES = ("rans3d",)
 LAYERS_RANGE = (20, 200)
 CELLS_ACROSS_RANGE = (4, 400)
+MIN_CELLS_ACROSS = 20
+"""The reference's default cells across when RUN has fewer."""
 REFERENCE_CHOICES: dict[str, tuple[str, tuple[str, ...]]] = {
     "lid": ("lid_3d", ("shallow-water", "solved-depth")),
     "banks": ("banks_3d", ("no-slip", "slip")),
@@ -208,7 +212,8 @@ def compare_flow(run_dir: str | Path, *, reference: str = "rans3d", layers: int 
         layers: The reference's layers over the depth (:data:`LAYERS_RANGE`).
         lid, banks, ks: The reference's lid, banks and bed roughness
             (:data:`REFERENCE_CHOICES`).
-        cells_across: The reference's cells across; default RUN's.
+        cells_across: The reference's cells across; default RUN's, at least
+            :data:`MIN_CELLS_ACROSS`.
         nprocs: MPI ranks of the reference's solver.
         progress: Progress callback of the reference's stages.
         reference_overrides: Further ``section.key=value`` overrides of the reference's
@@ -244,7 +249,8 @@ def compare_flow(run_dir: str | Path, *, reference: str = "rans3d", layers: int 
     out = run_dir / "compare-flow"
     ref_dir = out / "reference"
     out.mkdir(parents=True, exist_ok=True)
-    across = case.mesh.cells_across if cells_across is None else cells_across
+    across = (max(case.mesh.cells_across, MIN_CELLS_ACROSS) if cells_across is None
+              else cells_across)
     settings = tuple(f"flow.{REFERENCE_CHOICES[o][0]}='{v}'" for o, v in chosen.items())
     prepare_variant(run.case_path, ref_dir,
                     (f"flow.model='{reference}'", f"mesh.layers_3d={layers}",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -75,6 +76,12 @@ def test_bad_options_exit_2_with_one_line(tmp_path: Path, capsys: pytest.Capture
     assert main(["compare-flow", str(tmp_path), "--reference", "lbm"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "rans3d" in err[0]
+    assert main(["compare-flow", str(tmp_path), "--lid", "flat"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--lid" in err[0] and "shallow-water | solved-depth" in err[0]
+    assert main(["compare-flow", str(tmp_path), "--cells-across", "2"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--cells-across" in err[0] and "[4, 400]" in err[0]
     assert main(["compare-flow", str(tmp_path)]) == 2
     assert "no finished flow" in capsys.readouterr().err
 
@@ -93,12 +100,19 @@ def test_compare_flow_on_a_real_run_is_cached(tmp_path: Path) -> None:
         pytest.skip("OpenFOAM or gmsh missing")
     run = tmp_path / "run"
     pipeline.create_run(cases_dir() / "mishra2016.toml", run, overrides=(
-        "channel.waves=1", "channel.wavelength_m=0.5", "channel.entry_length_m=0.05",
+        "channel.waves=1", "channel.entry_length_m=0.05",
         "channel.exit_length_m=0.05", "mesh.cell_length_m=0.01", "mesh.cells_across=6",
         "flow.model='depth-averaged'"))
     pipeline.run(run, stages=("geometry", "flow"))
     quick = ("flow.max_depth_iterations=2", "flow.tolerance=1e-4")
-    first = compare_flow(run, layers=20, reference_overrides=quick)
+    first = compare_flow(run, layers=20, cells_across=6, reference_overrides=quick)
+    # The reference's default set-up: under the shallow-water surface, with the
+    # Manning-Strickler roughness of the run's n.
+    assert (first["lid"], first["banks"], first["ks"]) == (
+        "shallow-water", "no-slip", "manning-strickler")
+    ref_flow = json.loads((run / "compare-flow" / "reference" / "flow" / "summary.json")
+                          .read_text())
+    assert ref_flow["lid_3d"] == "shallow-water" and ref_flow["ks_3d"] == "manning-strickler"
     table = pd.read_csv(run / "compare-flow" / "near_bed.csv")
     assert list(table.columns) == list(COLUMNS) and len(table) == first["points"]
     # Both flows turn the near-bed flow inwards at the apex: the same sign of deviation.
@@ -107,6 +121,6 @@ def test_compare_flow_on_a_real_run_is_cached(tmp_path: Path) -> None:
     assert (run / "compare-flow" / "near_bed.png").stat().st_size > 0
     # A second call reruns no solver: the reference is up to date.
     stamp = (run / "compare-flow" / "reference" / "flow").stat().st_mtime_ns
-    again = compare_flow(run, layers=20, reference_overrides=quick)
+    again = compare_flow(run, layers=20, cells_across=6, reference_overrides=quick)
     assert again["deviation_rms_deg"] == first["deviation_rms_deg"]
     assert (run / "compare-flow" / "reference" / "flow").stat().st_mtime_ns == stamp

@@ -26,7 +26,7 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                             help=f"the reference's flow.{key} (default "
                                  f"{REFERENCE_DEFAULTS[option]})")
     parser.add_argument("--cells-across", type=int, default=None, dest="cells_across",
-                        help="the reference's cells across (default RUN's)")
+                        help="the reference's cells across (default RUN's, at least 20)")
     parser.add_argument("--np", type=int, default=1, dest="nprocs")
 
 

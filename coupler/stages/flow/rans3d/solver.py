@@ -381,7 +381,15 @@ def prepare_mesh(case: Case, centerline: Centerline, mesh_dir: Path,
     openfoam.gmsh_to_foam(msh, mesh_dir, patch_types=patch_types_3d(case))
     check = openfoam.check_mesh(mesh_dir)
     if not check.ok or check.bounds is None:
-        raise MeshError(f"checkMesh reports a bad 3-D mesh in {mesh_dir}",
+        hint = ""
+        if lid is not None:
+            # Sigma layers under a steep lid warp every horizontal face by more than
+            # the layer's thickness, and OpenFOAM's face decomposition inverts.
+            hint = (f": the shallow-water lid spans {lid.columns.min():.4g}-"
+                    f"{lid.columns.max():.4g} m, too steep for {case.mesh.layers_3d} layers "
+                    "on this planform grid (fewer layers, shorter cells, or "
+                    "flow.lid_3d = \"solved-depth\")")
+        raise MeshError(f"checkMesh reports a bad 3-D mesh in {mesh_dir}{hint}",
                         log_path=str(check.log))
     if lid is not None:
         return depth
