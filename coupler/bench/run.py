@@ -19,6 +19,8 @@ Sections (each can be chosen with ``python -m coupler.bench SECTION ...``):
 * ``pipeline`` -- the default case end to end, wall time per stage, and what it
   would cost at quartz stiffness (projected)
 * ``scaling``  -- strong scaling of the flow stage, np = 1 against np = 2
+* ``reference`` -- compare-flow's 3-D reference on the default meander beside the
+  default run's shallow-water stage (issue 22: under 30 minutes)
 
 After the sections, a ``goals`` table puts the five speed goals of the project
 (docs/BENCHMARKS.md) next to what this run measured, with the load average.
@@ -149,6 +151,48 @@ def _pipeline_rows(case: Path, run: Path) -> list[dict[str, Any]]:
     rows.append({"stage": "quartz (projected, np = 1)",
                  **seeds.quartz_projection(run, probe)})
     return rows
+
+
+def bench_reference(workdir: Path | None = None, case: Path = CASES / "mishra2016.toml",
+                    overrides: tuple[str, ...] = (),
+                    compare: dict[str, Any] | None = None) -> list[dict[str, Any]]:
+    """compare-flow's 3-D reference on ``case`` beside the case's own flow stage.
+
+    Runs the case's geometry and flow, then ``coupler compare-flow`` with its defaults
+    (``compare`` overrides them), in ``workdir/reference-run`` (kept) or a temporary one.
+    """
+    if workdir is None:
+        with tempfile.TemporaryDirectory(prefix="bench-reference-") as tmp:
+            return _reference_rows(case, Path(tmp) / "run", overrides, compare or {})
+    run = Path(workdir) / "reference-run"
+    if run.exists():
+        shutil.rmtree(run)
+    return _reference_rows(case, run, overrides, compare or {})
+
+
+def _reference_rows(case: Path, run: Path, overrides: tuple[str, ...],
+                    compare: dict[str, Any]) -> list[dict[str, Any]]:
+    from coupler import pipeline
+    from coupler.flowcompare import compare_flow
+
+    pipeline.create_run(case, run, overrides=overrides)
+    flow_s = pipeline.run(run, stages=("geometry", "flow"))["flow"]["wall_s"]
+    own = json.loads((run / "flow" / "summary.json").read_text(encoding="utf-8"))
+    t0 = time.perf_counter()
+    compare_flow(run, **compare)
+    ref_s = time.perf_counter() - t0
+    ref_dir = run / "compare-flow" / "reference" / "flow"
+    ref = json.loads((ref_dir / "summary.json").read_text(encoding="utf-8"))
+    lid = ref_dir / "lid" / "summary.json"
+    lid_s = (json.loads(lid.read_text(encoding="utf-8"))["wall_s"] if lid.is_file()
+             else None)
+    return [
+        {"flow": f"{own['model']} (the run's flow stage)", "cells": own.get("cells"),
+         "wall_s": flow_s, "over_run_flow": 1.0},
+        {"flow": "rans3d reference (compare-flow)", "cells": ref["cells"], "wall_s": ref_s,
+         "over_run_flow": ref_s / flow_s, "lid_solve_s": lid_s,
+         "under_30_min": ref_s < 1800.0},
+    ]
 
 
 SCALING_CASES: tuple[tuple[str, Path, tuple[str, ...]], ...] = (
@@ -282,11 +326,12 @@ SECTIONS: dict[str, Callable[..., list[dict[str, Any]]]] = {
     "study": bench_study,
     "pipeline": bench_pipeline,
     "scaling": bench_scaling,
+    "reference": bench_reference,
 }
 
 
 _WITH_WORKDIR = ("flow", "dem", "levers", "walls", "wall-answer", "physics", "study",
-                 "scaling", "pipeline")
+                 "scaling", "pipeline", "reference")
 
 
 def _row(rows: list[dict[str, Any]] | None, **match: Any) -> dict[str, Any]:
