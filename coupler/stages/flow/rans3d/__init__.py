@@ -1,6 +1,7 @@
 """Flow model ``rans3d`` (a plug-in of :mod:`coupler.stages.flow`).
 
-3-D rigid-lid RANS (simpleFoam, k-omega SST), the depth iterated to the bed slope.
+3-D rigid-lid RANS (simpleFoam, k-omega SST), the lid at a depth iterated to the bed
+slope or at the surface of the case's shallow-water solve (:mod:`.lid`).
 
 The solver is :mod:`~coupler.stages.flow.rans3d.solver`; the case keys only this model
 reads are :data:`coupler.case.flow_keys.RANS3D_KEYS`; its ``coupler verify`` checks
