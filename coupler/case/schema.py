@@ -270,6 +270,11 @@ class Dem:
             "bumps of diameter bed_roughness_m (stages.dem.roughbed)")
     bed_roughness_m: float = _num(0.0005, 1.0e-6, 0.01, lo_open=True,
                                   doc="bed_roughness = stochastic: bump diameter k (m)")
+    bed_rebound: str = _choice(
+        "no-spin", ("no-spin", "spin"),
+        doc="bed_roughness = stochastic: the bumps' hard-sphere rebound without the grain's "
+            "spin (no-spin) or with it, friction on the contact point's slip (spin; Walton "
+            "1993; stages.dem.roughbed.collide_spin)")
     track_stride: int = _num(0, 0, 1000000,
                              doc="tracks.csv for the grains with id % stride == 0 (0: none): "
                                  "bed take-offs and landings, positions while off the bed")

@@ -81,7 +81,8 @@ _NEW_KEY_DEFAULTS: dict[str, dict[str, Any]] = {"flow": {"near_bed_profile": "eq
                                                  "mesh": {"wall_max_spacing_m": 0.02},
                                                  "dem": {"restitution": "dry", "lift": "none",
                                                          "bed_roughness": "flat",
-                                                         "track_stride": 0}}
+                                                         "track_stride": 0,
+                                                         "bed_rebound": "no-spin"}}
 _EROSION_WALL_KEYS = ("brinell_hardness", "density_kg_m3", "tensile_strength_pa")
 # Channel keys that only a file planform reads: left out of the sine cache keys so that
 # runs made before they existed stay done.
@@ -114,6 +115,7 @@ def stage_inputs(case: Case, stage: str) -> dict[str, dict[str, Any]]:
         # Keys that only their switch reads: runs made before they existed stay done.
         for switch, off, dependent in (("lift", "none", "lift_coefficient"),
                                        ("bed_roughness", "flat", "bed_roughness_m"),
+                                       ("bed_roughness", "flat", "bed_rebound"),
                                        ("track_stride", 0, "track_interval_s")):
             if out["dem"].get(switch, off) == off:
                 out["dem"].pop(dependent, None)

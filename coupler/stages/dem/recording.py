@@ -247,7 +247,11 @@ def rebound_sample(lmp: liggghts.Liggghts, wet: WetRebound | None, rough: RoughB
     if wet is not None:
         corrected = wet.update(rows, read_pair_contacts(lmp), ids, x, v)
     if rough is not None:
-        bumped = rough.update(rows, ids, x, v if corrected is None else corrected, index)
+        omega = lmp.atom_array("omega") if rough.spin else None
+        bumped = rough.update(rows, ids, x, v if corrected is None else corrected, index,
+                              omega)
+        if rough.omega_out is not None:
+            lmp.set_atom_array("omega", rough.omega_out)
         if bumped is not None:
             corrected = bumped
             if wet is not None:

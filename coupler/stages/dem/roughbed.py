@@ -37,6 +37,20 @@ correction then leaves bed contacts to this module).  A rebound that would head
 into the bed is not applied: the flat contact's stands.  The spin is left as the
 contact left it.
 
+With the spin (``dem.bed_rebound = "spin"``, :func:`collide_spin`) the rebound is
+the same hard-sphere law with the grain's rotation in it, as Walton (1993) states it
+and as the saltation models of Crowe, Sommerfeld and Tsuji (1998, ch. 5, the wall
+collision of a rotating sphere) and Sommerfeld and Huber (1999, Exp. Fluids 26, 43)
+use it: friction acts on the *slip* of the contact point, ``v_t + omega x (-r n)``,
+not on the centre's tangential velocity, and the tangential impulse changes the spin
+as well.  A grain that rolls (or spins forwards after its last rebound) into a bump
+keeps its tangential speed up to its slip's share; without the spin a rolling grain
+loses 2/7 of it at every bump, as if it arrived without rotating.  In water the
+normal and tangential parts of an oblique rebound are decoupled: the normal one takes
+the wet restitution, the tangential one follows this dry rigid-body law (Joseph and
+Hunt 2004, J. Fluid Mech. 510, 71).  A landing takes the spin it arrived with (the
+previous sample's), a bump the spin now.
+
 Random numbers: Philox4x32-10 keyed by ``(dem.seed, a tag)`` with the counter
 ``(sample index, grain id)`` (:func:`coupler.stages.dem.turbulence.keyed_uniforms`).
 One rank only: the open contacts live in the process.
@@ -54,8 +68,8 @@ from numpy.typing import NDArray
 from coupler.stages.dem.turbulence import keyed_uniforms
 from coupler.stages.dem.wet import lookup_rows
 
-__all__ = ["ROLLING_LIMIT", "RoughBed", "collide", "max_tilt_sine", "tilted_normals",
-           "uniforms"]
+__all__ = ["ROLLING_LIMIT", "RoughBed", "collide", "collide_spin", "max_tilt_sine",
+           "tilted_normals", "uniforms"]
 
 FloatArray = NDArray[np.float64]
 
@@ -111,6 +125,39 @@ def collide(v: FloatArray, n: FloatArray, e: FloatArray | float, mu: float) -> F
     return vt * scale[:, None] - (e * vn)[:, None] * n
 
 
+def collide_spin(v: FloatArray, w: FloatArray, n: FloatArray, e: FloatArray | float,
+                 mu: float, radius: float) -> tuple[FloatArray, FloatArray]:
+    """Hard-sphere rebound of a rotating solid sphere from a fixed plane (Walton 1993).
+
+    The contact point (at ``-r n`` from the centre) slips at ``s = v_t + (omega x (-r
+    n))_t``.  The normal impulse per mass is ``(1 + e) |v_n|``, the tangential one
+    ``min(mu (1 + e) |v_n|, (2/7) |s|)`` against the slip (at 2/7 the contact ends
+    rolling: no slip).  The centre's tangential velocity and the spin change by it,
+    ``dv = -J_t s/|s|``, ``d omega = (5 / (2 r)) J_t (n x s/|s|)`` (``I = 2/5 m r^2``).
+
+    Args:
+        v: Centre velocities approaching the plane (N, 3).
+        w: Angular velocities (N, 3), rad/s.
+        n: Unit normals of the plane (N, 3), into the water.
+        e: Normal restitution, one or per row.
+        mu: Coulomb friction coefficient.
+        radius: Grain radius r (m).
+
+    Returns:
+        The velocities and the angular velocities after the rebound.
+    """
+    vn = np.einsum("ij,ij->i", v, n)
+    contact = v + np.cross(w, -radius * n)
+    slip = contact - np.einsum("ij,ij->i", contact, n)[:, None] * n
+    size = np.linalg.norm(slip, axis=1)
+    e = np.broadcast_to(np.asarray(e, dtype=float), vn.shape)
+    jt = np.minimum(mu * (1.0 + e) * np.abs(vn), ROLLING_LIMIT * size)
+    direction = slip / np.maximum(size, 1e-300)[:, None]
+    v_out = v - ((1.0 + e) * vn)[:, None] * n - jt[:, None] * direction
+    w_out = w + (2.5 / radius) * jt[:, None] * np.cross(n, direction)
+    return v_out, w_out
+
+
 @dataclass
 class RoughBed:
     """Bed contacts between samples, and their rebounds from tilted bumps (module docstring).
@@ -122,6 +169,9 @@ class RoughBed:
         restitution: ``e`` of a rebound from its normal approach speed (m/s).
         friction: Grain-wall Coulomb friction coefficient.
         bed_mesh: The bed's mesh index in the wall-contact rows.
+        spin: Rebound with the grain's spin (:func:`collide_spin`; ``dem.bed_rebound =
+            "spin"``): :meth:`update` then needs the angular velocities, and
+            :attr:`omega_out` holds the corrected ones.
     """
 
     bump_m: float
@@ -130,9 +180,12 @@ class RoughBed:
     restitution: Callable[[FloatArray], FloatArray]
     friction: float
     bed_mesh: int = 0
+    spin: bool = False
     open_ids: NDArray[np.int64] = field(default_factory=lambda: _EMPTY_IDS.copy())
     """Grains touching the bed at the last sample (sorted)."""
     v_in: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    w_in: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    """The open contacts' arrival spins (with :attr:`spin`)."""
     landing: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
     """The open contact is a landing on a bump (rebounds when it ends)."""
     grain_ids: NDArray[np.int64] = field(default_factory=lambda: _EMPTY_IDS.copy())
@@ -140,6 +193,10 @@ class RoughBed:
     bump_xy: FloatArray = field(default_factory=lambda: np.zeros((0, 2)))
     prev_v: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
     """The previous sample's velocities, by :attr:`grain_ids` (NaN: not present then)."""
+    prev_w: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
+    """The previous sample's angular velocities, by :attr:`grain_ids` (with :attr:`spin`)."""
+    omega_out: FloatArray | None = None
+    """The angular velocities :meth:`update` corrected (``None``: none changed)."""
     landings: int = 0
     """Landings rebounded from a bump so far."""
     bumps: int = 0
@@ -150,7 +207,7 @@ class RoughBed:
         return max_tilt_sine(self.bump_m, self.diameter)
 
     def update(self, wall_rows: FloatArray, ids: NDArray[np.int64], x: FloatArray,
-               v: FloatArray, index: int) -> FloatArray | None:
+               v: FloatArray, index: int, omega: FloatArray | None = None) -> FloatArray | None:
         """One sample: the wall contacts now, and every grain's id, position and velocity.
 
         A grain meets a bump only after travelling ``k`` along the bed since its last
@@ -162,10 +219,15 @@ class RoughBed:
                 grain id in column 14).
             ids, x, v: This process's grains.
             index: The sample index (keys the random stream).
+            omega: Their angular velocities (needed with :attr:`spin`; the corrected
+                ones are left in :attr:`omega_out`).
 
         Returns:
             The corrected velocities (nlocal, 3), or ``None`` when nothing changed.
         """
+        if self.spin and omega is None:
+            raise ValueError("RoughBed(spin=True).update needs the angular velocities")
+        w = omega if self.spin and omega is not None else np.zeros_like(v)
         if len(wall_rows):
             on = wall_rows[:, 12].astype(np.int64) == self.bed_mesh
             now = np.unique(wall_rows[on, 14].astype(np.int64))
@@ -173,8 +235,10 @@ class RoughBed:
             now = _EMPTY_IDS
         order = np.argsort(ids, kind="stable")
         c_sorted = ids[order]
-        before = self._carry(ids, x, order)  # by row of ids: the previous sample's velocity
+        # By row of ids: the previous sample's velocity and spin.
+        before, before_w = self._carry(ids, x, order)
         new_v = v.copy()
+        new_w = w.copy()
         changed = False
         ended = ~np.isin(self.open_ids, now, assume_unique=True)
 
@@ -183,18 +247,19 @@ class RoughBed:
         if done.any():
             at = lookup_rows(c_sorted, order, self.open_ids[done])
             ok = at >= 0  # gone through the outlet: nothing to correct
-            changed |= self._rebound(new_v, at[ok], self.open_ids[done][ok],
-                                     self.v_in[done][ok], index) > 0
+            changed |= self._rebound(new_v, new_w, at[ok], self.open_ids[done][ok],
+                                     self.v_in[done][ok], self._w_in()[done][ok], index) > 0
         kept = ~ended
         ids_k, v_in, landing = self.open_ids[kept], self.v_in[kept], self.landing[kept]
+        w_in = self._w_in()[kept]
         new_ids = now[~np.isin(now, self.open_ids, assume_unique=True)]
         # Contacts that go on: a grain sliding or rolling a bump diameter meets a bump.
         if len(ids_k):
             at = lookup_rows(c_sorted, order, ids_k)
             due = (at >= 0) & ~landing & self._travelled(ids_k, x, at)
             if due.any():
-                changed |= self._rebound(new_v, at[due], ids_k[due], v[at[due]], index,
-                                         count_bumps=True) > 0
+                changed |= self._rebound(new_v, new_w, at[due], ids_k[due], v[at[due]],
+                                         w[at[due]], index, count_bumps=True) > 0
                 self._bumped(ids_k[due], x[at[due]])
         # New contacts: a landing on a bump when the grain has travelled k since its last.
         if len(new_ids):
@@ -202,6 +267,9 @@ class RoughBed:
             arrival = before[np.maximum(at, 0)] if len(before) else np.full(
                 (len(new_ids), 3), np.nan)
             arrival = np.where(np.isnan(arrival), v[np.maximum(at, 0)], arrival)
+            arrival_w = before_w[np.maximum(at, 0)] if len(before_w) else np.full(
+                (len(new_ids), 3), np.nan)
+            arrival_w = np.where(np.isnan(arrival_w), w[np.maximum(at, 0)], arrival_w)
             bump = (at >= 0) & (arrival[:, 2] < 0.0) & self._travelled(new_ids, x, at)
             self._bumped(new_ids[bump], x[at[bump]])
             all_ids = np.concatenate([ids_k, new_ids])
@@ -209,25 +277,40 @@ class RoughBed:
             self.open_ids = all_ids[srt]
             self.v_in = np.concatenate([v_in, arrival])[srt]
             self.landing = np.concatenate([landing, bump])[srt]
+            if self.spin:
+                self.w_in = np.concatenate([w_in, arrival_w])[srt]
         else:
             self.open_ids, self.v_in, self.landing = ids_k, v_in, landing
+            if self.spin:
+                self.w_in = w_in
         self.prev_v = new_v[order]  # grain_ids is ids[order]
+        if self.spin:
+            self.prev_w = new_w[order]
+        self.omega_out = new_w if changed and self.spin else None
         return new_v if changed else None
 
+    def _w_in(self) -> FloatArray:
+        """The open contacts' arrival spins (zeros without :attr:`spin`)."""
+        return self.w_in if self.spin else np.zeros((len(self.open_ids), 3))
+
     def _carry(self, ids: NDArray[np.int64], x: FloatArray,
-               order: NDArray[np.int64]) -> FloatArray:
+               order: NDArray[np.int64]) -> tuple[FloatArray, FloatArray]:
         """Keep the grains present now (new ones start their travel here), sorted by
-        ``order``; returns the previous sample's velocity of each, by its row in ``ids``."""
+        ``order``; returns the previous sample's velocity and spin (NaN without
+        :attr:`spin`) of each, by its row in ``ids``."""
         prev = np.full((len(ids), 3), np.nan)
+        prev_w = np.full((len(ids), 3), np.nan)
         if len(self.grain_ids):
             at = lookup_rows(self.grain_ids, np.arange(len(self.grain_ids)), ids)
             seen = at >= 0
             prev[seen] = self.prev_v[at[seen]]
+            if self.spin and len(self.prev_w) == len(self.grain_ids):
+                prev_w[seen] = self.prev_w[at[seen]]
             xy = np.where(seen[:, None], self.bump_xy[np.maximum(at, 0)], x[:, :2])
         else:
             xy = x[:, :2].copy()
         self.grain_ids, self.bump_xy = ids[order], xy[order]
-        return prev
+        return prev, prev_w
 
     def _travelled(self, gids: NDArray[np.int64], x: FloatArray,
                    at: NDArray[np.int64]) -> NDArray[np.bool_]:
@@ -240,18 +323,26 @@ class RoughBed:
     def _bumped(self, gids: NDArray[np.int64], x: FloatArray) -> None:
         self.bump_xy[np.searchsorted(self.grain_ids, gids)] = x[:, :2]
 
-    def _rebound(self, v: FloatArray, at: NDArray[np.int64], gids: NDArray[np.int64],
-                 v_in: FloatArray, index: int, *, count_bumps: bool = False) -> int:
-        """Rebound the grains at rows ``at`` of ``v`` from a random bump; returns how many."""
+    def _rebound(self, v: FloatArray, w: FloatArray, at: NDArray[np.int64],
+                 gids: NDArray[np.int64], v_in: FloatArray, w_in: FloatArray, index: int, *,
+                 count_bumps: bool = False) -> int:
+        """Rebound the grains at rows ``at`` of ``v`` (and ``w``, the spins, with
+        :attr:`spin`) from a random bump; returns how many."""
         if len(at) == 0:
             return 0
         u = uniforms(self.seed, gids, index)
         n = tilted_normals(u[:, 0], u[:, 1], self.sin_max, v_in)
         vn = np.einsum("ij,ij->i", v_in, n)
         approaching = vn < 0.0
-        out = collide(v_in, n, self.restitution(np.abs(vn)), self.friction)
+        e = self.restitution(np.abs(vn))
+        if self.spin:
+            out, w_out = collide_spin(v_in, w_in, n, e, self.friction, 0.5 * self.diameter)
+        else:
+            out = collide(v_in, n, e, self.friction)
         ok = approaching & (out[:, 2] > 0.0)
         v[at[ok]] = out[ok]
+        if self.spin:
+            w[at[ok]] = w_out[ok]
         count = int(ok.sum())
         if count_bumps:
             self.bumps += count
@@ -262,7 +353,9 @@ class RoughBed:
     # -- checkpoints ---------------------------------------------------------------------
     def state(self) -> dict[str, FloatArray]:
         """Arrays that restore the open bed contacts and the grains' last bumps."""
-        return {"rough_open": np.column_stack([
+        spins = ({"rough_w_in": self.w_in.reshape(-1, 3),
+                  "rough_prev_w": self.prev_w.reshape(-1, 3)} if self.spin else {})
+        return {**spins, "rough_open": np.column_stack([
                     self.open_ids.astype(float), self.v_in,
                     self.landing.astype(float)]).reshape(-1, 5),
                 "rough_grains": np.column_stack([
@@ -277,5 +370,8 @@ class RoughBed:
         g = np.asarray(state["rough_grains"], dtype=float).reshape(-1, 6)
         self.grain_ids = g[:, 0].astype(np.int64)
         self.bump_xy, self.prev_v = g[:, 1:3].copy(), g[:, 3:6].copy()
+        if self.spin:
+            self.w_in = np.asarray(state["rough_w_in"], dtype=float).reshape(-1, 3).copy()
+            self.prev_w = np.asarray(state["rough_prev_w"], dtype=float).reshape(-1, 3).copy()
         counts = np.asarray(state["rough_counts"], dtype=float)
         self.landings, self.bumps = int(counts[0]), int(counts[1])

@@ -11,6 +11,7 @@ from coupler.stages.dem.roughbed import (
     ROLLING_LIMIT,
     RoughBed,
     collide,
+    collide_spin,
     max_tilt_sine,
     tilted_normals,
     uniforms,
@@ -159,3 +160,90 @@ def test_contacts_within_a_bump_diameter_of_the_last_bump_are_flat() -> None:
     bed.update(_rows([5]), ids, _x(0.5e-3), down, 4)
     assert bed.update(_rows([]), ids, _x(0.6e-3), up, 5) is None
     assert bed.landings == 1
+
+
+# -- with the spin (dem.bed_rebound = "spin") -------------------------------------------
+R = 0.5 * D
+
+
+def _about_contact(v: np.ndarray, w: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Angular momentum per mass about the contact point, ``r n x v + (2/5) r^2 w`` (every
+    impulse of the rebound acts there, so the rebound keeps it)."""
+    return np.cross(R * n, v) + 0.4 * R * R * w
+
+
+def test_collide_spin_without_spin_is_the_translational_law() -> None:
+    n = np.array([[0.0, 0.0, 1.0]] * 2)
+    v = np.array([[0.3, 0.0, -0.1], [0.3, 0.0, -0.5]])
+    out, _ = collide_spin(v, np.zeros_like(v), n, 0.5, 0.4, R)
+    assert out == pytest.approx(collide(v, n, 0.5, 0.4))
+
+
+def test_a_rolling_grain_keeps_its_speed_and_a_sticking_one_keeps_its_contact_momentum() -> None:
+    n = np.array([[0.0, 0.0, 1.0]])
+    # Rolling forwards along +x on the bed: omega_y = v/r, the contact point at rest.
+    v = np.array([[0.2, 0.0, -0.1]])
+    w = np.array([[0.0, 0.2 / R, 0.0]])
+    out, w_out = collide_spin(v, w, n, 0.5, 0.5, R)
+    assert out[0] == pytest.approx([0.2, 0.0, 0.05])      # no slip, no friction
+    assert w_out[0] == pytest.approx(w[0])
+    # Without the spin the same grain loses the rolling limit, 2/7 of its speed.
+    assert collide(v, n, 0.5, 0.5)[0, 0] == pytest.approx(0.2 * (1.0 - ROLLING_LIMIT))
+    # Spinning backwards, steep enough to stick: it leaves rolling (no slip), with the
+    # angular momentum about the contact point it came with (Walton 1993):
+    # v_t' = (5 v_t + 2 r omega) / 7 in the rolling sense.
+    w_back = np.array([[0.0, -100.0, 0.0]])
+    v_steep = np.array([[0.2, 0.0, -0.5]])
+    out, w_out = collide_spin(v_steep, w_back, n, 0.5, 0.5, R)
+    assert out[0, 0] == pytest.approx((5.0 * 0.2 + 2.0 * R * -100.0) / 7.0)
+    contact = out + np.cross(w_out, -R * n)
+    assert contact[0, :2] == pytest.approx([0.0, 0.0], abs=1e-12)
+    assert _about_contact(out, w_out, n)[0, 1] == pytest.approx(
+        _about_contact(v_steep, w_back, n)[0, 1])
+
+
+def test_on_a_tilted_bump_the_spin_keeps_more_of_the_speed_and_kicks_higher() -> None:
+    th = math.radians(20.0)
+    n = np.array([[-math.sin(th), 0.0, math.cos(th)]])
+    v = np.array([[0.2, 0.0, -0.02]])
+    w = np.array([[0.0, 0.2 / R, 0.0]])                       # rolling into the bump
+    with_spin, w_out = collide_spin(v, w, n, 0.2, 0.5, R)
+    without = collide(v, n, 0.2, 0.5)
+    assert np.linalg.norm(with_spin) > np.linalg.norm(without)
+    assert with_spin[0, 2] > without[0, 2] > 0.0
+    # Sliding (mu (1 + e) |v_n| below 2/7 of the slip): the tangential impulse is Coulomb's.
+    vn = float(v[0] @ n[0])
+    slip = v + np.cross(w, -R * n)
+    slip -= (slip @ n[0])[:, None] * n
+    jt = min(0.5 * 1.2 * abs(vn), ROLLING_LIMIT * float(np.linalg.norm(slip)))
+    assert np.linalg.norm((with_spin - v) - (-(1.2 * vn)) * n) == pytest.approx(jt, rel=1e-9)
+    assert _about_contact(with_spin, w_out, n)[0, 1] == pytest.approx(
+        _about_contact(v, w, n)[0, 1])
+
+
+def test_the_spinning_bed_rebounds_landings_with_their_arrival_spin_and_round_trips() -> None:
+    bed = RoughBed(bump_m=D, diameter=D, seed=7, restitution=lambda vn: np.full(len(vn), 0.5),
+                   friction=0.5, spin=True)
+    ids = np.array([1])
+    v_air = np.array([[0.25, 0.0, -0.10]])
+    w_air = np.array([[0.0, 300.0, 0.0]])
+    with pytest.raises(ValueError, match="angular"):
+        bed.update(_rows([]), ids, _x(-2e-3), v_air, 0)
+    assert bed.update(_rows([]), ids, _x(-2e-3), v_air, 0, w_air) is None
+    assert bed.omega_out is None
+    v_flat, w_flat = np.array([[0.2, 0.0, -0.01]]), np.array([[0.0, 100.0, 0.0]])
+    assert bed.update(_rows([1]), ids, _x(0.0), v_flat, 1, w_flat) is None
+    copy = RoughBed(bump_m=D, diameter=D, seed=7, restitution=lambda vn: np.full(len(vn), 0.5),
+                    friction=0.5, spin=True)
+    copy.load_state(bed.state())
+    after = np.array([[0.19, 0.0, 0.04]])
+    out = bed.update(_rows([]), ids, _x(0.0), after, 2, w_flat)
+    u = uniforms(7, ids, 2)
+    n = tilted_normals(u[:, 0], u[:, 1], 0.5, v_air)
+    expected, w_expected = collide_spin(v_air, w_air, n, 0.5, 0.5, R)
+    if expected[0, 2] > 0:
+        assert out is not None and bed.omega_out is not None
+        assert out[0] == pytest.approx(expected[0])
+        assert bed.omega_out[0] == pytest.approx(w_expected[0])
+    again = copy.update(_rows([]), ids, _x(0.0), after, 2, w_flat)
+    assert (out is None and again is None) or np.array_equal(out, again)
