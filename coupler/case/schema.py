@@ -275,6 +275,11 @@ class Dem:
         doc="bed_roughness = stochastic: the bumps' hard-sphere rebound without the grain's "
             "spin (no-spin) or with it, friction on the contact point's slip (spin; Walton "
             "1993; stages.dem.roughbed.collide_spin)")
+    added_mass_coefficient: float = _num(
+        0.0, 0.0, 1.0,
+        doc="C_m of the added mass in the grains' free motion, (rho_s + C_m rho_w) V dv/dt "
+            "= F_drag + F_lift + (rho_s - rho_w) V g (0.5 for a sphere, Auton et al. 1988); "
+            "0: none")
     track_stride: int = _num(0, 0, 1000000,
                              doc="tracks.csv for the grains with id % stride == 0 (0: none): "
                                  "bed take-offs and landings, positions while off the bed")

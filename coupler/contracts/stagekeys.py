@@ -82,7 +82,8 @@ _NEW_KEY_DEFAULTS: dict[str, dict[str, Any]] = {"flow": {"near_bed_profile": "eq
                                                  "dem": {"restitution": "dry", "lift": "none",
                                                          "bed_roughness": "flat",
                                                          "track_stride": 0,
-                                                         "bed_rebound": "no-spin"}}
+                                                         "bed_rebound": "no-spin",
+                                                         "added_mass_coefficient": 0.0}}
 _EROSION_WALL_KEYS = ("brinell_hardness", "density_kg_m3", "tensile_strength_pa")
 # Channel keys that only a file planform reads: left out of the sine cache keys so that
 # runs made before they existed stay done.

@@ -42,7 +42,8 @@ from coupler.stages.dem.wet import WET_INPUT
 if TYPE_CHECKING:
     from coupler.case.config import Case
 
-__all__ = ["FEED_LENGTH_M", "PROGRESS_EVERY_S", "TEMPLATES", "feed_box", "prepare_stage"]
+__all__ = ["FEED_LENGTH_M", "PROGRESS_EVERY_S", "TEMPLATES", "feed_box", "free_motion_share",
+           "prepare_stage"]
 
 log = logging.getLogger(__name__)
 
@@ -51,6 +52,25 @@ FEED_LENGTH_M = 0.02
 """The longest feed box along x (m)."""
 PROGRESS_EVERY_S = 2.0
 """Wall-clock seconds between two progress reports of the worker."""
+
+
+def free_motion_share(case: Case) -> float:
+    """``rho_s / (rho_s + C_m rho_w)``: the share of the body forces a grain's own mass feels.
+
+    With added mass (``dem.added_mass_coefficient`` C_m; 0.5 for a sphere in potential
+    flow, Auton, Hunt and Prud'homme 1988, J. Fluid Mech. 197, 241) a grain that
+    accelerates drags ``C_m rho_w V`` of water with it.  The saltation models write its
+    free motion as ``(rho_s + C_m rho_w) V dv/dt = F_D + F_L + (rho_s - rho_w) V g``
+    (Wiberg and Smith 1985; Nino and Garcia 1994, J. Hydraul. Res. 32(2), 181), the
+    fluid's own acceleration neglected (steady flow along the bed, ``Du/Dt = 0``).
+    LIGGGHTS integrates the grain's own mass, so the stage scales gravity, drag and lift
+    by this share: the same accelerations.  Contacts keep the grain's mass (their
+    restitution is the collision's, which the water's inertia does not enter in these
+    models); a resting grain's friction is scaled with the drag it resists, so the
+    threshold of sliding is unchanged.  1 without added mass.
+    """
+    rho_s, rho_w = case.grain.density_kg_m3, case.water.density_kg_m3
+    return rho_s / (rho_s + case.dem.added_mass_coefficient * rho_w)
 
 
 def feed_box(centerline: Centerline, x0: float, gap: float) -> tuple[float, float, float]:
@@ -173,6 +193,7 @@ def prepare_stage(case: Case, run_dir: Path, out_dir: Path, resume: bool,
     margin = 4.0 * d + 0.005
     lo, hi = corners.min(axis=0) - margin, corners.max(axis=0) + margin
     rho_s = grain.density_kg_m3
+    share = free_motion_share(case)
     grain_mass = contact.grain_mass(d, rho_s)
     massrate = dem.feed_rate_m2_s * channel.width_m * rho_s
     # Whole grains per insertion, at least one, inserted at least 1000 steps apart.
@@ -213,7 +234,10 @@ def prepare_stage(case: Case, run_dir: Path, out_dir: Path, resume: bool,
         "gn_gg": grain_grain.gamma_n, "gn_gw": grain_wall.gamma_n,
         "gt_gg": grain_grain.gamma_t, "gt_gw": grain_wall.gamma_t,
         "mu_gg": grain_grain.mu, "mu_gw": grain_wall.mu, "dt": dt,
-        "g_eff": case.flow.gravity_m_s2 * (1.0 - case.water.density_kg_m3 / rho_s),
+        # With added mass (dem.added_mass_coefficient) the free grain accelerates as one
+        # of (rho_s + C_m rho_w) V: gravity, drag and lift are scaled by free_motion_share.
+        "g_eff": (case.flow.gravity_m_s2 * (1.0 - case.water.density_kg_m3 / rho_s)
+                  * share),
         "bed_stl": "mesh/bed.stl", "left_stl": "mesh/leftBank.stl",
         "right_stl": "mesh/rightBank.stl", "lid_stl": "mesh/lid.stl",
         "inlet_stl": "mesh/inlet.stl", "outlet_stl": "mesh/outlet.stl",
@@ -310,7 +334,7 @@ def prepare_stage(case: Case, run_dir: Path, out_dir: Path, resume: bool,
         checkpoint_steps=every(dem.checkpoint_interval_s, coupling_steps),
         grain_mass=grain_mass,
         drag_factor=0.5 * case.water.density_kg_m3 * case.flow.drag_coefficient
-        * case.flow.shape_factor_a2 * d * d,
+        * case.flow.shape_factor_a2 * d * d * share,
         g_eff=values["g_eff"],
         stl={i: str(mesh_dir / f"{name}.stl") for i, name in enumerate(MESH_ORDER)},
         # Records index the geometry's bed (BedRefiner) when the DEM runs on the coarse one.
@@ -323,7 +347,7 @@ def prepare_stage(case: Case, run_dir: Path, out_dir: Path, resume: bool,
         grains_per_insertion=per_insertion,
         progress_every_s=PROGRESS_EVERY_S if progress_every_s is None else progress_every_s,
         lift_factor=(None if dem.lift == "none" else 0.5 * case.water.density_kg_m3
-                     * dem.lift_coefficient * math.pi * d * d / 4.0),
+                     * dem.lift_coefficient * math.pi * d * d / 4.0 * share),
         rough_bed=dem.bed_roughness == "stochastic",
         track_stride=dem.track_stride,
         track_steps=every(dem.track_interval_s, sample_steps) if dem.track_stride else 0,

@@ -363,3 +363,28 @@ def test_outlet_removes_and_counts_grains(tmp_path: Path) -> None:
     assert s["inserted_count"] == s["present_count"] + s["removed_outlet_count"]
     assert s["removed_mass_kg"] == pytest.approx(
         s["removed_count"] * grain_mass(case.grain.diameter_m, case.grain.density_kg_m3))
+
+
+def test_added_mass_scales_gravity_drag_and_lift_by_the_grains_share(tmp_path: Path) -> None:
+    # (rho_s + C_m rho_w) V dv/dt = F_D + F_L + (rho_s - rho_w) V g: LIGGGHTS integrates
+    # rho_s V, so every body force is scaled by rho_s / (rho_s + C_m rho_w).
+    base = small_case("dem.lift='fluid-shear'", "dem.duration_s=0.01")
+    heavy = small_case("dem.lift='fluid-shear'", "dem.duration_s=0.01",
+                       "dem.added_mass_coefficient=0.5")
+    run = write_upstream(base, tmp_path / "run")
+    a = prepare_stage(base, run, tmp_path / "a", resume=False)
+    b = prepare_stage(heavy, run, tmp_path / "b", resume=False)
+    rho_s, rho_w = base.grain.density_kg_m3, base.water.density_kg_m3
+    share = rho_s / (rho_s + 0.5 * rho_w)
+    assert inputs.free_motion_share(base) == 1.0
+    assert inputs.free_motion_share(heavy) == pytest.approx(share)
+    assert b.g_eff == pytest.approx(a.g_eff * share)
+    assert b.g_eff == pytest.approx(9.81 * (rho_s - rho_w) / (rho_s + 0.5 * rho_w))
+    assert b.drag_factor == pytest.approx(a.drag_factor * share)
+    assert a.lift_factor is not None and b.lift_factor is not None
+    assert b.lift_factor == pytest.approx(a.lift_factor * share)
+    # The contacts keep the grain's own mass: the same constants and time step.
+    assert b.contact == a.contact and b.dt == a.dt and b.grain_mass == a.grain_mass
+    gravity = next(line for line in (tmp_path / "b" / "in.model").read_text().splitlines()
+                   if line.startswith("fix") and "gravity" in line)
+    assert float(gravity.split()[4]) == pytest.approx(b.g_eff)
