@@ -56,8 +56,9 @@ class DemPlan:
         stats_steps: Snapshot interval (steps).
         checkpoint_steps: Checkpoint interval (steps, on drag refreshes).
         grain_mass: Mass of one grain (kg).
-        drag_factor: ``0.5 rho_w C_D A2 d^2``: ``Ksl = factor |u - v|``.
-        g_eff: Gravity reduced by buoyancy (m/s^2).
+        drag_factor: ``0.5 rho_w C_D A2 d^2``: ``Ksl = factor |u - v|`` (times
+            :func:`~coupler.stages.dem.inputs.free_motion_share` with added mass).
+        g_eff: Gravity reduced by buoyancy (m/s^2; times the same share with added mass).
         stl: Mesh index of the wall fix -> its STL in ``out_dir/mesh``.
         fine_bed: The geometry's bed STL when the DEM runs on the coarse one, else ``None``.
         cells_across: Quads across the geometry's bed.
@@ -67,8 +68,8 @@ class DemPlan:
         insert_every: Steps between insertions.
         grains_per_insertion: Grains per insertion.
         progress_every_s: Wall-clock seconds between progress reports.
-        lift_factor: ``0.5 rho_w C_L pi d^2 / 4`` of the shear lift (``dem.lift``), or
-            ``None`` without lift.
+        lift_factor: ``0.5 rho_w C_L pi d^2 / 4`` of the shear lift (``dem.lift``; times
+            the same share with added mass), or ``None`` without lift.
         rough_bed: Rebound each bed contact from a tilted normal (``dem.bed_roughness``).
         track_stride: ``tracks.csv`` for the grains whose id is a multiple of it (0: none).
         track_steps: Row interval of a tracked grain off the bed (steps, a multiple of K).

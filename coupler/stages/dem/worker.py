@@ -9,7 +9,9 @@ Gravity is vertical and reduced to ``g (1 - rho_w/rho_s)`` (buoyancy as reduced
 weight; the along-slope part of the hydrostatic buoyancy of uniform open-channel
 flow, ``rho_w/rho_s g S``, is neglected, an error of 0.4 % of g for S = 0.01).
 Contacts: ``hooke/stiffness`` with ``absolute_damping on``, grain-grain and
-grain-wall constants separately.  Drag: :mod:`coupler.stages.dem.drag`.
+grain-wall constants separately.  Drag: :mod:`coupler.stages.dem.drag`.  With added
+mass (``dem.added_mass_coefficient``) gravity, drag and lift are scaled by
+``rho_s / (rho_s + C_m rho_w)`` (:func:`coupler.stages.dem.inputs.free_motion_share`).
 
 Walls: ``bed``, ``leftBank``, ``rightBank`` (impacts recorded), a lid
 (:mod:`coupler.stages.dem.lid`) and the inlet face.  The bed is by default the
