@@ -56,12 +56,14 @@ DEFAULTS: dict[str, float] = {
     "slope": 0.01, "discharge": 5.0e-4, "diameter": 7.4e-4,
     "duration": 4.0, "feed": 5.0e-7, "length": 0.6, "develop_m": 0.2,
     "lift_coefficient": 0.2, "bed_roughness_m": 5.0e-4, "seed": 4242.0,
-    "relative_lift": 0.0,
+    "relative_lift": 0.0, "spin_rebound": 0.0, "added_mass": 0.0,
 }
 """``--set`` inputs: slope, discharge (m^3/s), grain diameter (m), simulated time (s),
 feed (m^2/s), channel length (m), development length (m), C_L, bump diameter (m), seed,
-and 1 for the lift of the velocities relative to the grain (``dem.lift = "wiberg-smith"``)
-instead of the fluid's (``"fluid-shear"``, the closer of the two: docs/BENCHMARKS.md)."""
+1 for the lift of the velocities relative to the grain (``dem.lift = "wiberg-smith"``)
+instead of the fluid's (``"fluid-shear"``, the closer of the two: docs/BENCHMARKS.md),
+1 for the bumps' rebound with the grain's spin (``dem.bed_rebound = "spin"``), and the
+added-mass coefficient C_m (``dem.added_mass_coefficient``)."""
 TOLERANCE = 0.30
 MIN_HOPS = 30
 """Fewer hops than this in the measured reach: the means are not a measurement."""
@@ -81,6 +83,8 @@ def saltation_case(p: dict[str, float]) -> Case:
         "dem.lift='wiberg-smith'" if p["relative_lift"] else "dem.lift='fluid-shear'",
         f"dem.lift_coefficient={p['lift_coefficient']!r}",
         "dem.bed_roughness='stochastic'", f"dem.bed_roughness_m={p['bed_roughness_m']!r}",
+        "dem.bed_rebound='spin'" if p["spin_rebound"] else "dem.bed_rebound='no-spin'",
+        f"dem.added_mass_coefficient={p['added_mass']!r}",
         "dem.track_stride=1", f"dem.seed={int(p['seed'])}",
         "dem.checkpoint_interval_s=1000", "dem.stats_interval_s=0.02",
     ])
@@ -94,9 +98,12 @@ def _validate(p: dict[str, float]) -> None:
     if not 0.0 <= p["lift_coefficient"] <= 2.0:
         raise ValueError(f"check 'saltation': lift_coefficient = {p['lift_coefficient']!r} "
                          "(allowed: 0 to 2)")
-    if p["relative_lift"] not in (0.0, 1.0):
-        raise ValueError(f"check 'saltation': relative_lift = {p['relative_lift']!r} "
-                         "(allowed: 0 or 1)")
+    for key in ("relative_lift", "spin_rebound"):
+        if p[key] not in (0.0, 1.0):
+            raise ValueError(f"check 'saltation': {key} = {p[key]!r} (allowed: 0 or 1)")
+    if not 0.0 <= p["added_mass"] <= 1.0:
+        raise ValueError(f"check 'saltation': added_mass = {p['added_mass']!r} "
+                         "(allowed: 0 to 1)")
     if not 0.0 <= p["develop_m"] < p["length"]:
         raise ValueError(f"check 'saltation': develop_m = {p['develop_m']!r} (allowed: 0 to "
                          f"length = {p['length']!r})")
