@@ -7,7 +7,10 @@ rough bed (``stochastic``) and the rest of its DEM physics (turbulence, restitut
 as the default case file sets them.  The flow is the uniform flow of the slope and the
 discharge (with the default case's side-wall friction: its Shields number is the bed's),
 along the channel, with the rough log law near the bed
-(``flow.near_bed_profile = "rough-log"``); no flow solver runs.
+(``flow.near_bed_profile = "rough-log"``); no flow solver runs.  ``spin_rebound = 1``
+rebounds the bumps with the grain's spin (``dem.bed_rebound = "spin"``),
+``added_mass = C_m`` adds the added mass to the grains' free motion
+(``dem.added_mass_coefficient``); both are off by default.
 
 Hops are read from the tracks (``dem.track_stride = 1``, every grain;
 :mod:`post.hops`): from one bed contact to the next, at least a tenth of a grain

@@ -72,3 +72,27 @@ def test_the_rough_bed_and_the_tracks_refuse_mpi(tmp_path: Path) -> None:
         run = write_upstream(case, tmp_path / extra.split("=")[0].split(".")[1] / "run")
         with pytest.raises(DEMError, match="one rank"):
             dem.run_dem(case, run, run / "dem", nprocs=2)
+
+
+def test_spinning_rebounds_and_added_mass_run_and_resume(tmp_path: Path) -> None:
+    if not liggghts.library_available():
+        pytest.skip("libliggghts.so.3 not found")
+    case = small_case(*SALTATING, "dem.bed_rebound='spin'", "dem.added_mass_coefficient=0.5",
+                      "dem.checkpoint_interval_s=0.05")
+    run = write_upstream(case, tmp_path / "run")
+    first = dem.run_dem(case, run, run / "dem")
+    assert first["rough_landings"] + first["rough_bumps"] > 0
+    restart = run / "dem" / "restart"
+    newest = latest_checkpoint(restart)
+    assert newest is not None
+    newest[1].unlink()
+    newest[2].unlink()
+    ckpt = latest_checkpoint(restart)
+    assert ckpt is not None
+    with np.load(ckpt[2]) as saved:
+        # The open contacts' arrival spins and the grains' last spins are saved.
+        assert {"rough_w_in", "rough_prev_w"} <= set(saved.files)
+        assert saved["rough_prev_w"].shape[1] == 3 and np.abs(saved["rough_prev_w"]).max() > 0
+        rebounds_then = int(saved["rough_counts"].sum())
+    again = dem.run_dem(case, run, run / "dem", resume=True)
+    assert again["rough_landings"] + again["rough_bumps"] > rebounds_then
