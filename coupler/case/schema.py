@@ -275,6 +275,12 @@ class Dem:
         doc="bed_roughness = stochastic: the bumps' hard-sphere rebound without the grain's "
             "spin (no-spin) or with it, friction on the contact point's slip (spin; Walton "
             "1993; stages.dem.roughbed.collide_spin)")
+    bump_normals: str = _choice(
+        "area", ("area", "flux"),
+        doc="bed_roughness = stochastic: the bumps' contact normals uniform over the "
+            "horizontal area (area: grains arriving vertically) or weighted by the arriving "
+            "grain's flux onto each face, max(0, -n . v/|v|) dA (flux; "
+            "stages.dem.roughbed.flux_normals)")
     added_mass_coefficient: float = _num(
         0.0, 0.0, 1.0,
         doc="C_m of the added mass in the grains' free motion, (rho_s + C_m rho_w) V dv/dt "

@@ -83,6 +83,7 @@ _NEW_KEY_DEFAULTS: dict[str, dict[str, Any]] = {"flow": {"near_bed_profile": "eq
                                                          "bed_roughness": "flat",
                                                          "track_stride": 0,
                                                          "bed_rebound": "no-spin",
+                                                         "bump_normals": "area",
                                                          "added_mass_coefficient": 0.0}}
 _EROSION_WALL_KEYS = ("brinell_hardness", "density_kg_m3", "tensile_strength_pa")
 # Channel keys that only a file planform reads: left out of the sine cache keys so that
@@ -117,6 +118,7 @@ def stage_inputs(case: Case, stage: str) -> dict[str, dict[str, Any]]:
         for switch, off, dependent in (("lift", "none", "lift_coefficient"),
                                        ("bed_roughness", "flat", "bed_roughness_m"),
                                        ("bed_roughness", "flat", "bed_rebound"),
+                                       ("bed_roughness", "flat", "bump_normals"),
                                        ("track_stride", 0, "track_interval_s")):
             if out["dem"].get(switch, off) == off:
                 out["dem"].pop(dependent, None)

@@ -10,7 +10,8 @@ along the channel, with the rough log law near the bed
 (``flow.near_bed_profile = "rough-log"``); no flow solver runs.  ``spin_rebound = 1``
 rebounds the bumps with the grain's spin (``dem.bed_rebound = "spin"``),
 ``added_mass = C_m`` adds the added mass to the grains' free motion
-(``dem.added_mass_coefficient``); both are off by default.
+(``dem.added_mass_coefficient``), ``flux_normals = 1`` weights the bumps' normals by the
+arrival flux (``dem.bump_normals = "flux"``); all are off by default.
 
 Hops are read from the tracks (``dem.track_stride = 1``, every grain;
 :mod:`post.hops`): from one bed contact to the next, at least a tenth of a grain
@@ -59,14 +60,15 @@ DEFAULTS: dict[str, float] = {
     "slope": 0.01, "discharge": 5.0e-4, "diameter": 7.4e-4,
     "duration": 4.0, "feed": 5.0e-7, "length": 0.6, "develop_m": 0.2,
     "lift_coefficient": 0.2, "bed_roughness_m": 5.0e-4, "seed": 4242.0,
-    "relative_lift": 0.0, "spin_rebound": 0.0, "added_mass": 0.0,
+    "relative_lift": 0.0, "spin_rebound": 0.0, "added_mass": 0.0, "flux_normals": 0.0,
 }
 """``--set`` inputs: slope, discharge (m^3/s), grain diameter (m), simulated time (s),
 feed (m^2/s), channel length (m), development length (m), C_L, bump diameter (m), seed,
 1 for the lift of the velocities relative to the grain (``dem.lift = "wiberg-smith"``)
 instead of the fluid's (``"fluid-shear"``, the closer of the two: docs/BENCHMARKS.md),
-1 for the bumps' rebound with the grain's spin (``dem.bed_rebound = "spin"``), and the
-added-mass coefficient C_m (``dem.added_mass_coefficient``)."""
+1 for the bumps' rebound with the grain's spin (``dem.bed_rebound = "spin"``), the
+added-mass coefficient C_m (``dem.added_mass_coefficient``), and 1 for the bumps' normals
+weighted by the arrival flux (``dem.bump_normals = "flux"``)."""
 TOLERANCE = 0.30
 MIN_HOPS = 30
 """Fewer hops than this in the measured reach: the means are not a measurement."""
@@ -88,6 +90,7 @@ def saltation_case(p: dict[str, float]) -> Case:
         "dem.bed_roughness='stochastic'", f"dem.bed_roughness_m={p['bed_roughness_m']!r}",
         "dem.bed_rebound='spin'" if p["spin_rebound"] else "dem.bed_rebound='no-spin'",
         f"dem.added_mass_coefficient={p['added_mass']!r}",
+        "dem.bump_normals='flux'" if p["flux_normals"] else "dem.bump_normals='area'",
         "dem.track_stride=1", f"dem.seed={int(p['seed'])}",
         "dem.checkpoint_interval_s=1000", "dem.stats_interval_s=0.02",
     ])
@@ -101,7 +104,7 @@ def _validate(p: dict[str, float]) -> None:
     if not 0.0 <= p["lift_coefficient"] <= 2.0:
         raise ValueError(f"check 'saltation': lift_coefficient = {p['lift_coefficient']!r} "
                          "(allowed: 0 to 2)")
-    for key in ("relative_lift", "spin_rebound"):
+    for key in ("relative_lift", "spin_rebound", "flux_normals"):
         if p[key] not in (0.0, 1.0):
             raise ValueError(f"check 'saltation': {key} = {p[key]!r} (allowed: 0 or 1)")
     if not 0.0 <= p["added_mass"] <= 1.0:

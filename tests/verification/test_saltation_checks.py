@@ -23,7 +23,7 @@ SHORT = {"duration": 1.2, "length": 0.3, "develop_m": 0.1, "feed": 1.0e-6}
     ("slope", -0.01, "slope"), ("lift_coefficient", 3.0, "lift_coefficient"),
     ("develop_m", 0.7, "develop_m"), ("nonsense", 1.0, "unknown"),
     ("relative_lift", 0.5, "relative_lift"), ("spin_rebound", 2.0, "spin_rebound"),
-    ("added_mass", 1.5, "added_mass"),
+    ("added_mass", 1.5, "added_mass"), ("flux_normals", -1.0, "flux_normals"),
 ])
 def test_bad_inputs_are_refused_by_name(key: str, value: float, message: str) -> None:
     with pytest.raises(ValueError, match=message):
@@ -39,6 +39,8 @@ def test_the_case_is_straight_free_and_saltating() -> None:
     assert case.flow.near_bed_profile == "rough-log" and case.dem.track_stride == 1
     spun = saltation_case(resolve_inputs({"spin_rebound": 1.0, "added_mass": 0.5}, DEFAULTS))
     assert spun.dem.bed_rebound == "spin" and spun.dem.added_mass_coefficient == 0.5
+    assert case.dem.bump_normals == "area" and saltation_case(resolve_inputs(
+        {"flux_normals": 1.0}, DEFAULTS)).dem.bump_normals == "flux"
     # The default case's transport stage: Shields 0.098 over 0.03.
     assert uniform_flow(case).shields == pytest.approx(0.098, abs=0.002)
 

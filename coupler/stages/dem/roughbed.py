@@ -37,6 +37,19 @@ correction then leaves bed contacts to this module).  A rebound that would head
 into the bed is not applied: the flat contact's stands.  The spin is left as the
 contact left it.
 
+Arrival flux (``dem.bump_normals = "flux"``, :func:`flux_normals`).  Spread uniformly
+over the horizontal area, the contact points are those of grains that arrive
+vertically.  Grains arriving along ``u`` strike a surface element at the rate of its
+area projected normal to ``u``, ``max(0, -n . u/|u|) dA`` (the flux through it): a
+grain that lands at a shallow angle, or slides into a bump, meets the faces tilted
+towards it more often, and the steepest of them most.  On the same caps (tilt up to
+``theta_max``) the normals are drawn with that weight, by rejection from the area
+law (whose density is ``cos(theta) dA``): a proposal is kept with probability
+``(-n . u/|u|) / (cos(theta) M)``, ``M`` the ratio's largest value on the cap; up to
+:data:`FLUX_TRIES` proposals per rebound, each from its own stream, and the area
+law's (facing the velocity) when none is kept.  A vertical arrival takes the area
+law's first draw.  The shadows the neighbouring bumps cast are not modelled.
+
 With the spin (``dem.bed_rebound = "spin"``, :func:`collide_spin`) the rebound is
 the same hard-sphere law with the grain's rotation in it, as Walton (1993) states it
 and as the saltation models of Crowe, Sommerfeld and Tsuji (1998, ch. 5, the wall
@@ -68,8 +81,8 @@ from numpy.typing import NDArray
 from coupler.stages.dem.turbulence import keyed_uniforms
 from coupler.stages.dem.wet import lookup_rows
 
-__all__ = ["ROLLING_LIMIT", "RoughBed", "collide", "collide_spin", "max_tilt_sine",
-           "tilted_normals", "uniforms"]
+__all__ = ["FLUX_TRIES", "ROLLING_LIMIT", "RoughBed", "collide", "collide_spin",
+           "flux_normals", "max_tilt_sine", "tilted_normals", "uniforms"]
 
 FloatArray = NDArray[np.float64]
 
@@ -78,6 +91,9 @@ ROLLING_LIMIT = 2.0 / 7.0
 _STREAM_TAG = 0x5B1D
 """Second key word: keeps the bumps' stream apart from the turbulence's."""
 _EMPTY_IDS = np.zeros(0, np.int64)
+FLUX_TRIES = 48
+"""Proposals per rebound of :func:`flux_normals`; about one in five is kept for a grain
+moving along the bed, so that almost none is left to the area law."""
 
 
 def max_tilt_sine(bump_m: float, diameter: float) -> float:
@@ -108,6 +124,45 @@ def tilted_normals(u1: FloatArray, u2: FloatArray, sin_max: float,
         away = np.einsum("ij,ij->i", n, v) >= 0.0
         n[away, :2] *= -1.0
     return n
+
+
+def flux_normals(seed: int, ids: NDArray[np.int64], index: int, sin_max: float,
+                 v: FloatArray) -> FloatArray:
+    """Unit bump normals weighted by the arrival flux, ``max(0, -n . v/|v|) dA`` on the caps.
+
+    Rejection from the area law (:func:`tilted_normals` without the turn, density
+    ``cos(theta) dA``): proposal ``t`` (of :data:`FLUX_TRIES`) takes the uniforms of
+    stream tag ``t`` (tag 0 is :func:`uniforms`) and is kept when ``U3 M cos(theta) <=
+    -n . v/|v|``, ``M = max(-v_z, 0)/|v| + |v_h|/|v| tan(theta_max)``.  Rows with no
+    proposal kept take the area law's first, turned to face ``v``.
+
+    Args:
+        seed: ``dem.seed``.
+        ids: Grain ids (N,).
+        index: The sample index.
+        sin_max: :func:`max_tilt_sine`.
+        v: Arrival velocities (N, 3).
+    """
+    v = np.asarray(v, dtype=float)
+    speed = np.maximum(np.linalg.norm(v, axis=1), 1e-300)
+    u_hat = v / speed[:, None]
+    tan_max = sin_max / math.sqrt(1.0 - sin_max * sin_max)
+    bound = np.maximum(-u_hat[:, 2], 0.0) + np.hypot(u_hat[:, 0], u_hat[:, 1]) * tan_max
+    bound = np.maximum(bound, 1e-12)
+    first = uniforms(seed, ids, index)
+    out = tilted_normals(first[:, 0], first[:, 1], sin_max, v)
+    todo = np.ones(len(ids), bool)
+    for t in range(FLUX_TRIES):
+        if not todo.any():
+            break
+        u = first[todo] if t == 0 else keyed_uniforms(seed, _STREAM_TAG + t, ids[todo], index)
+        n = tilted_normals(u[:, 0], u[:, 1], sin_max)
+        weight = -np.einsum("ij,ij->i", n, u_hat[todo])
+        keep = u[:, 2] * bound[todo] * n[:, 2] <= weight
+        rows = np.flatnonzero(todo)[keep]
+        out[rows] = n[keep]
+        todo[rows] = False
+    return out
 
 
 def collide(v: FloatArray, n: FloatArray, e: FloatArray | float, mu: float) -> FloatArray:
@@ -172,6 +227,9 @@ class RoughBed:
         spin: Rebound with the grain's spin (:func:`collide_spin`; ``dem.bed_rebound =
             "spin"``): :meth:`update` then needs the angular velocities, and
             :attr:`omega_out` holds the corrected ones.
+        normals: ``"area"``, contact points uniform over the horizontal area
+            (:func:`tilted_normals`), or ``"flux"``, weighted by the arrival flux
+            (:func:`flux_normals`; ``dem.bump_normals``).
     """
 
     bump_m: float
@@ -181,6 +239,7 @@ class RoughBed:
     friction: float
     bed_mesh: int = 0
     spin: bool = False
+    normals: str = "area"
     open_ids: NDArray[np.int64] = field(default_factory=lambda: _EMPTY_IDS.copy())
     """Grains touching the bed at the last sample (sorted)."""
     v_in: FloatArray = field(default_factory=lambda: np.zeros((0, 3)))
@@ -330,8 +389,11 @@ class RoughBed:
         :attr:`spin`) from a random bump; returns how many."""
         if len(at) == 0:
             return 0
-        u = uniforms(self.seed, gids, index)
-        n = tilted_normals(u[:, 0], u[:, 1], self.sin_max, v_in)
+        if self.normals == "flux":
+            n = flux_normals(self.seed, gids, index, self.sin_max, v_in)
+        else:
+            u = uniforms(self.seed, gids, index)
+            n = tilted_normals(u[:, 0], u[:, 1], self.sin_max, v_in)
         vn = np.einsum("ij,ij->i", v_in, n)
         approaching = vn < 0.0
         e = self.restitution(np.abs(vn))

@@ -207,7 +207,7 @@ def rough_bed(case: Case, wet: WetRebound | None) -> RoughBed:
     return RoughBed(bump_m=case.dem.bed_roughness_m, diameter=case.grain.diameter_m,
                     seed=case.dem.seed, restitution=dry if wet is None else wet.restitution,
                     friction=case.wall.friction, bed_mesh=BED_MESH,
-                    spin=case.dem.bed_rebound == "spin")
+                    spin=case.dem.bed_rebound == "spin", normals=case.dem.bump_normals)
 
 
 def _feed_counts(lmp: liggghts.Liggghts) -> tuple[float, float]:

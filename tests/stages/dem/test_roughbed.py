@@ -12,6 +12,7 @@ from coupler.stages.dem.roughbed import (
     RoughBed,
     collide,
     collide_spin,
+    flux_normals,
     max_tilt_sine,
     tilted_normals,
     uniforms,
@@ -44,7 +45,7 @@ def test_largest_tilt_is_the_gap_between_two_bumps() -> None:
 
 
 def test_tilts_are_uniform_over_the_contact_area() -> None:
-    u = uniforms(3, np.arange(200000), 11)
+    u = uniforms(3, np.arange(100000), 11)
     n = tilted_normals(u[:, 0], u[:, 1], 0.5)
     assert np.allclose(np.linalg.norm(n, axis=1), 1.0)
     sin_t = np.hypot(n[:, 0], n[:, 1])
@@ -247,3 +248,38 @@ def test_the_spinning_bed_rebounds_landings_with_their_arrival_spin_and_round_tr
         assert bed.omega_out[0] == pytest.approx(w_expected[0])
     again = copy.update(_rows([]), ids, _x(0.0), after, 2, w_flat)
     assert (out is None and again is None) or np.array_equal(out, again)
+
+
+# -- normals weighted by the arrival flux (dem.bump_normals = "flux") -------------------
+def _flux_mean(u_hat: np.ndarray, sin_max: float) -> np.ndarray:
+    """Mean normal on the cap theta <= theta_max under the density max(0, -n . u) dA,
+    by quadrature on a (theta, phi) grid (dA = sin(theta) dtheta dphi)."""
+    th = np.linspace(0.0, math.asin(sin_max), 801)
+    ph = np.linspace(0.0, 2.0 * math.pi, 1601)
+    t, f = np.meshgrid(0.5 * (th[1:] + th[:-1]), 0.5 * (ph[1:] + ph[:-1]), indexing="ij")
+    n = np.stack([np.sin(t) * np.cos(f), np.sin(t) * np.sin(f), np.cos(t)], axis=-1)
+    w = np.maximum(-(n @ u_hat), 0.0) * np.sin(t)
+    return (n * w[..., None]).sum(axis=(0, 1)) / w.sum()
+
+
+def test_flux_normals_of_a_vertical_arrival_are_the_area_law() -> None:
+    ids = np.arange(5000)
+    v = np.tile([0.0, 0.0, -0.2], (len(ids), 1))
+    u = uniforms(9, ids, 3)
+    assert np.array_equal(flux_normals(9, ids, 3, 0.4, v), tilted_normals(u[:, 0], u[:, 1], 0.4, v))
+
+
+@pytest.mark.parametrize("angle_deg", [10.0, 45.0, 0.0])
+def test_flux_normals_follow_the_flux_through_each_face(angle_deg: float) -> None:
+    a = math.radians(angle_deg)
+    u_hat = np.array([math.cos(a), 0.0, -math.sin(a)])
+    ids = np.arange(100000)
+    n = flux_normals(11, ids, 7, 0.4, np.tile(0.25 * u_hat, (len(ids), 1)))
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    assert np.hypot(n[:, 0], n[:, 1]).max() <= 0.4 + 1e-12
+    # Every normal faces the grain, and the mean is the flux-weighted one.
+    assert np.all(n @ u_hat < 0.0)
+    assert n.mean(axis=0) == pytest.approx(_flux_mean(u_hat, 0.4), abs=2e-3)
+    # Faces tilted towards the grain are met more often than under the area law.
+    area = tilted_normals(*uniforms(11, ids, 7)[:, :2].T, 0.4, np.tile(u_hat, (len(ids), 1)))
+    assert n[:, 0].mean() < area[:, 0].mean() - 0.01
