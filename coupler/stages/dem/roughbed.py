@@ -132,9 +132,10 @@ def flux_normals(seed: int, ids: NDArray[np.int64], index: int, sin_max: float,
 
     Rejection from the area law (:func:`tilted_normals` without the turn, density
     ``cos(theta) dA``): proposal ``t`` (of :data:`FLUX_TRIES`) takes the uniforms of
-    stream tag ``t`` (tag 0 is :func:`uniforms`) and is kept when ``U3 M cos(theta) <=
-    -n . v/|v|``, ``M = max(-v_z, 0)/|v| + |v_h|/|v| tan(theta_max)``.  Rows with no
-    proposal kept take the area law's first, turned to face ``v``.
+    the bumps' stream tag plus ``t`` (``t = 0``: :func:`uniforms`) and is kept when
+    ``U3 M cos(theta) <= -n . v/|v|``, ``M = max(-v_z, 0)/|v| + |v_h|/|v|
+    tan(theta_max)``.  Rows with no proposal kept take the area law's first, turned to
+    face ``v``.
 
     Args:
         seed: ``dem.seed``.
