@@ -42,16 +42,20 @@ def test_rough_rebounds_and_tracks_are_recorded(salt: dict) -> None:
     assert (tracks.groupby("id")["t"].diff().dropna() > 0).all()
 
 
-def test_a_resumed_run_continues_the_rough_bed_and_the_tracks(salt: dict) -> None:
-    case, run = salt["case"], salt["run"]
-    restart = run / "dem" / "restart"
+def _drop_the_newest_checkpoint(restart: Path) -> tuple:
+    """Delete the newest checkpoint (a few steps before the end) and return the one before."""
     newest = latest_checkpoint(restart)
     assert newest is not None
-    # The newest checkpoint is a few steps before the end: resume from the one before.
     newest[1].unlink()
     newest[2].unlink()
     ckpt = latest_checkpoint(restart)
     assert ckpt is not None and ckpt[0] < newest[0]
+    return ckpt
+
+
+def test_a_resumed_run_continues_the_rough_bed_and_the_tracks(salt: dict) -> None:
+    case, run = salt["case"], salt["run"]
+    ckpt = _drop_the_newest_checkpoint(run / "dem" / "restart")
     with np.load(ckpt[2]) as saved:
         assert {"rough_open", "rough_grains", "tracks_bytes"} <= set(saved.files)
         cut = int(float(saved["tracks_bytes"]))
@@ -82,13 +86,7 @@ def test_spinning_rebounds_and_added_mass_run_and_resume(tmp_path: Path) -> None
     run = write_upstream(case, tmp_path / "run")
     first = dem.run_dem(case, run, run / "dem")
     assert first["rough_landings"] + first["rough_bumps"] > 0
-    restart = run / "dem" / "restart"
-    newest = latest_checkpoint(restart)
-    assert newest is not None
-    newest[1].unlink()
-    newest[2].unlink()
-    ckpt = latest_checkpoint(restart)
-    assert ckpt is not None
+    ckpt = _drop_the_newest_checkpoint(run / "dem" / "restart")
     with np.load(ckpt[2]) as saved:
         # The open contacts' arrival spins and the grains' last spins are saved.
         assert {"rough_w_in", "rough_prev_w"} <= set(saved.files)
