@@ -236,6 +236,8 @@ def test_the_lid_follows_the_shallow_water_surface(lid_runs) -> None:
     f = read_field(flow)
     cols = np.asarray(f["h_columns"])
     assert summary["lid_3d"] == "shallow-water" and len(summary["depth_iterations"]) == 1
+    # No depth was solved for: the head slope is a diagnostic, not a miss.
+    assert summary["depth_converged"] is None and summary["depth_miss"] is None
     # One lid value per column, within a few per cent of the shallow-water depth there
     # (the corner average smooths the cross waves a little).
     lid = lid_from_field(case, Centerline(case.channel), flow / "lid")

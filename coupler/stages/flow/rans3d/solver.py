@@ -740,8 +740,9 @@ def summarize(case: Case, sol: DepthSolution, centerline: Centerline,
         "surface_slope_over_bed_slope": final["slope_ratio"],
         "depth_rel_error_of_slope": final["rel_error"],
         "depth_tolerance": fl.depth_tolerance,
-        "depth_converged": met,
-        "depth_miss": None if met else (
+        # Under the shallow-water lid no depth is solved for: nothing converged or missed.
+        "depth_converged": met if fl.lid_3d == "solved-depth" else None,
+        "depth_miss": None if met or fl.lid_3d != "solved-depth" else (
             f"surface slope is {final['slope_ratio']:.4f} x the bed slope "
             f"({100 * abs(final['rel_error']):.2f} % off, tolerance "
             f"{100 * fl.depth_tolerance:.2f} %) after {len(records)} depth iterations"),
