@@ -27,6 +27,7 @@ from coupler.case.schema import Case
 from coupler.contracts.field import read_field
 from coupler.errors import ContractError, FlowError
 from coupler.progress import ProgressCallback
+from coupler.stages.flow.common import structured_grid
 from coupler.stages.flow.registry import get_model
 
 __all__ = ["LID_DIR", "Lid", "lid_from_field", "solve_lid"]
@@ -102,14 +103,8 @@ def lid_from_field(case: Case, centerline: Centerline, field_dir: Path) -> Lid:
     if not (np.all(np.isfinite(h)) and h.min() > 0.0):
         raise FlowError(f"lid: the shallow-water depth has a dry or non-finite cell "
                         f"(min h = {float(np.nanmin(h)):.3g} m)")
-    s, n = centerline.to_sn(C[:, :2])
-    i = np.clip(np.floor(s / centerline.length * nx).astype(np.int64), 0, nx - 1)
-    j = np.clip(np.floor((n / centerline.width + 0.5) * ny).astype(np.int64), 0, ny - 1)
-    columns = np.full((nx, ny), np.nan)
-    columns[i, j] = h
-    if np.isnan(columns).any():
-        raise FlowError("lid: the shallow-water cells do not fill the planform grid")
-    return Lid(columns=columns, length=centerline.length, width=centerline.width)
+    grid = structured_grid(case, C, centerline)
+    return Lid(columns=h[grid.index], length=centerline.length, width=centerline.width)
 
 
 def solve_lid(case: Case, centerline: Centerline, geometry_dir: Path, out_dir: Path, *,
