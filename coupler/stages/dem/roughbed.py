@@ -214,6 +214,13 @@ def collide_spin(v: FloatArray, w: FloatArray, n: FloatArray, e: FloatArray | fl
     return v_out, w_out
 
 
+def _previous_or_now(before: FloatArray, now: FloatArray, at: NDArray[np.intp]) -> FloatArray:
+    """The previous sample's rows at ``at``, or this sample's where there was none (NaN)."""
+    rows = np.maximum(at, 0)
+    prev = before[rows] if len(before) else np.full((len(at), 3), np.nan)
+    return np.where(np.isnan(prev), now[rows], prev)
+
+
 @dataclass
 class RoughBed:
     """Bed contacts between samples, and their rebounds from tilted bumps (module docstring).
@@ -324,12 +331,8 @@ class RoughBed:
         # New contacts: a landing on a bump when the grain has travelled k since its last.
         if len(new_ids):
             at = lookup_rows(c_sorted, order, new_ids)
-            arrival = before[np.maximum(at, 0)] if len(before) else np.full(
-                (len(new_ids), 3), np.nan)
-            arrival = np.where(np.isnan(arrival), v[np.maximum(at, 0)], arrival)
-            arrival_w = before_w[np.maximum(at, 0)] if len(before_w) else np.full(
-                (len(new_ids), 3), np.nan)
-            arrival_w = np.where(np.isnan(arrival_w), w[np.maximum(at, 0)], arrival_w)
+            arrival = _previous_or_now(before, v, at)
+            arrival_w = _previous_or_now(before_w, w, at)
             bump = (at >= 0) & (arrival[:, 2] < 0.0) & self._travelled(new_ids, x, at)
             self._bumped(new_ids[bump], x[at[bump]])
             all_ids = np.concatenate([ids_k, new_ids])
